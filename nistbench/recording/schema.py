@@ -1,0 +1,142 @@
+"""Recording format v1: channels, their ROS 2 message types and the text of those types.
+
+The message definitions are the ``.msg`` files under ``recordings_schema/msg/`` (the files people read); this
+module loads them, concatenates each type with its dependencies the way rosbag2 does (``ros2msg`` schema
+encoding) and names the channels of a run.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+FORMAT_VERSION = 1
+PROFILE = "ros2"
+MESSAGE_ENCODING = "cdr"
+SCHEMA_ENCODING = "ros2msg"
+
+PRIMITIVE_TYPES = frozenset(
+    "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 string wstring".split()
+)
+
+# rosbag2 (Humble and later) writes this for a reliable, volatile publisher with infinite durations.
+_QOS_TEMPLATE = (
+    "- history: 3\n  depth: 0\n  reliability: 1\n  durability: {durability}\n"
+    "  deadline:\n    sec: 9223372036\n    nsec: 854775807\n"
+    "  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n"
+    "  liveliness: 1\n"
+    "  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n"
+    "  avoid_ros_namespace_conventions: false"
+)
+QOS_VOLATILE = _QOS_TEMPLATE.format(durability=2)
+QOS_TRANSIENT_LOCAL = _QOS_TEMPLATE.format(durability=1)
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """One channel of a v1 recording.
+
+    ``stream`` is the key of the channel's table in :class:`nistbench.recording.Run`.
+    """
+
+    stream: str
+    topic: str
+    schema: str
+    required: bool
+    latched: bool = False
+    description: str = ""
+
+    @property
+    def qos(self) -> str:
+        return QOS_TRANSIENT_LOCAL if self.latched else QOS_VOLATILE
+
+
+CHANNELS: tuple[ChannelSpec, ...] = (
+    ChannelSpec("pose", "/robot/ee_pose", "geometry_msgs/msg/PoseStamped", True,
+                description="end-effector pose in the board frame (m, unit quaternion x y z w)"),
+    ChannelSpec("twist", "/robot/ee_twist", "geometry_msgs/msg/TwistStamped", True,
+                description="end-effector velocity in the board frame (m/s, rad/s)"),
+    ChannelSpec("wrench", "/robot/wrench", "geometry_msgs/msg/WrenchStamped", True,
+                description="wrist force/torque sensor in the sensor frame (N, N m)"),
+    ChannelSpec("image", "/camera/wrist/image/compressed", "sensor_msgs/msg/CompressedImage", True,
+                description="wrist camera, JPEG"),
+    ChannelSpec("camera_info", "/camera/wrist/camera_info", "sensor_msgs/msg/CameraInfo", False, latched=True,
+                description="wrist camera intrinsics (pixels)"),
+    ChannelSpec("primitive", "/controller/primitive", "nistbench_msgs/msg/Primitive", True,
+                description="active controller primitive and its parameters, written when it changes"),
+    ChannelSpec("truth", "/truth/state", "nistbench_msgs/msg/SymbolicState", False,
+                description="ground-truth symbolic state and predicates (simulated runs only)"),
+)
+CHANNEL_BY_TOPIC = {c.topic: c for c in CHANNELS}
+CHANNEL_BY_STREAM = {c.stream: c for c in CHANNELS}
+
+# Frame ids written in the headers.
+BOARD_FRAME = "board"
+SENSOR_FRAME = "ft_sensor"
+CAMERA_FRAME = "wrist_camera_optical"
+
+
+def schema_dir() -> Path:
+    """Folder holding the ``.msg`` files: shipped in the wheel, or the repository's recordings_schema/msg."""
+    package = Path(__file__).resolve().parent.parent
+    for candidate in (package / "_recordings_schema" / "msg", package.parent / "recordings_schema" / "msg"):
+        if candidate.is_dir():
+            return candidate
+    raise FileNotFoundError("recordings_schema/msg not found beside the nistbench package")  # broken install
+
+
+def _split_type(full: str) -> tuple[str, str]:
+    parts = full.split("/")
+    if len(parts) == 3 and parts[1] == "msg":
+        return parts[0], parts[2]
+    if len(parts) == 2:
+        return parts[0], parts[1]
+    raise ValueError(f"not a ROS 2 message type name: {full!r}")
+
+
+def _definition(package: str, name: str) -> str:
+    path = schema_dir() / package / "msg" / f"{name}.msg"
+    return path.read_text()
+
+
+_FIELD = re.compile(r"^\s*([A-Za-z0-9_/]+)(\[[^\]]*\])?\s+([A-Za-z0-9_]+)")
+
+
+def _dependencies(package: str, text: str) -> list[tuple[str, str]]:
+    deps = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0]
+        match = _FIELD.match(line)
+        if not match or "=" in line.split(match.group(3), 1)[1][:2]:
+            continue  # blank, comment or constant
+        base = match.group(1)
+        if base in PRIMITIVE_TYPES:
+            continue
+        if base == "Header":
+            deps.append(("std_msgs", "Header"))
+        elif "/" in base:
+            deps.append(_split_type(base))
+        else:
+            deps.append((package, base))
+    return deps
+
+
+@cache
+def message_definition(type_name: str) -> str:
+    """The ``ros2msg`` schema text of ``type_name``: its definition, then each dependency once, as rosbag2 writes."""
+    package, name = _split_type(type_name)
+    text = _definition(package, name)
+    seen: list[tuple[str, str]] = []
+    stack = list(reversed(_dependencies(package, text)))
+    while stack:
+        dep = stack.pop()
+        if dep in seen:
+            continue
+        seen.append(dep)
+        stack.extend(reversed(_dependencies(dep[0], _definition(*dep))))
+    parts = [text.rstrip("\n")]
+    for pkg, dep_name in seen:
+        parts.append("=" * 80 + f"\nMSG: {pkg}/{dep_name}\n" + _definition(pkg, dep_name).rstrip("\n"))
+    return "\n".join(parts) + "\n"

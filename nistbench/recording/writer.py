@@ -1,0 +1,355 @@
+"""The Recorder: writes one run as a format-v1 MCAP file from a live control loop, a simulator or a replay.
+
+The caller's thread only validates and serializes a sample (a few microseconds) and appends it to a queue; a
+writer thread compresses, writes and flushes. Crash safety: the file is written as ``RUN.mcap.partial`` and
+renamed to ``RUN.mcap`` when closed; the writer ends a chunk and flushes it to the OS at least every
+``flush_interval_s`` (of data time and of wall time), so a kill -9 loses at most that much, and
+``nistbench doctor RUN.mcap.partial --recover`` rebuilds a readable file from the rest.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from nistbench import __version__
+from nistbench.errors import RecorderError
+from nistbench.recording import cdr
+from nistbench.recording.metadata import OUTCOMES, RunInfo, TaskInfo
+from nistbench.recording.schema import (
+    BOARD_FRAME,
+    CAMERA_FRAME,
+    CHANNEL_BY_STREAM,
+    MESSAGE_ENCODING,
+    PROFILE,
+    SCHEMA_ENCODING,
+    SENSOR_FRAME,
+    message_definition,
+)
+
+PARTIAL_SUFFIX = ".partial"
+Clock = Literal["receive", "stamp"]
+
+
+def partial_path(path: str | Path) -> Path:
+    """Where a recording lives while it is being written."""
+    path = Path(path)
+    return path.with_name(path.name + PARTIAL_SUFFIX)
+
+
+@dataclass
+class RecorderStats:
+    """Counters of a recording; ``max_backlog`` is the most samples that waited for the writer thread."""
+
+    messages: dict[str, int] = field(default_factory=dict)
+    max_backlog: int = 0
+    flushes: int = 0
+
+
+class _Channel:
+    __slots__ = ("stream", "last_log_ns", "last_stamp_ns", "sequence")
+
+    def __init__(self, stream: str) -> None:
+        self.stream = stream
+        self.last_log_ns = -(2**63)
+        self.last_stamp_ns = -(2**63)
+        self.sequence = 0
+
+
+def _finite(values: Sequence[float]) -> bool:
+    return all(map(math.isfinite, values))
+
+
+class Recorder:
+    """Writes a run to ``path`` (``.mcap``); use as a context manager or call :meth:`close`.
+
+    ``clock="receive"`` sets each message's MCAP log_time to the wall clock when the call arrives (a live
+    robot); ``clock="stamp"`` sets it to the sample's own time (simulation, replay), which keeps files
+    reproducible. Every sample time ``t_ns`` is the source time in ns since the Unix epoch; it becomes the
+    header stamp. All sample methods are thread-safe, refuse NaN/inf and times going backwards within a
+    stream, and raise :class:`RecorderError` if the writer thread has failed.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        run: RunInfo,
+        task: TaskInfo | None = None,
+        domain=None,
+        source_config: Mapping | None = None,
+        overwrite: bool = False,
+        clock: Clock = "receive",
+        chunk_size: int = 1 << 20,
+        flush_interval_s: float = 1.0,
+        jpeg_quality: int = 90,
+    ) -> None:
+        self.path = Path(path)
+        if self.path.suffix != ".mcap":
+            raise RecorderError("a recording's file name must end in .mcap", path=self.path)
+        self._partial = partial_path(self.path)
+        for existing in (self.path, self._partial):
+            if existing.exists() and not overwrite:
+                raise RecorderError("file exists; pass overwrite=True to replace it", path=existing)
+        if clock not in ("receive", "stamp"):
+            raise RecorderError(f"clock must be 'receive' or 'stamp', got {clock!r}")
+        self.run = run
+        self.task = task
+        self.domain = domain
+        self._clock = clock
+        self._wall_minus_mono = time.time_ns() - time.monotonic_ns()
+        self._jpeg_quality = int(jpeg_quality)
+        self._flush_interval_ns = int(flush_interval_s * 1e9)
+        self._channels = {name: _Channel(name) for name in CHANNEL_BY_STREAM}
+        self._lock = threading.Lock()
+        self._queue: collections.deque = collections.deque()
+        self._closing = False
+        self._closed = False
+        self._error: BaseException | None = None
+        self._primitive_index = 0
+        self._outcome: str | None = None
+        self._last_stamp_ns: int | None = None
+        self.stats = RecorderStats(messages={name: 0 for name in CHANNEL_BY_STREAM})
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self._partial, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                              enable_crcs=True, enable_data_crcs=True)
+        self._writer.start(profile=PROFILE, library=f"nistbench {__version__}")
+        self._writer.add_metadata(RunInfo.metadata_name, run.to_metadata())
+        if task is not None:
+            self._writer.add_metadata(TaskInfo.metadata_name, task.to_metadata())
+        now = time.time_ns()
+        if domain is not None:
+            self._writer.add_attachment(now, now, "domain.yaml", "application/yaml", domain.source_text.encode())
+        if source_config is not None:
+            self._writer.add_attachment(now, now, "source_config.json", "application/json",
+                                        json.dumps(source_config, indent=2, sort_keys=True).encode())
+        self._file.flush()
+        self._channel_ids: dict[str, int] = {}
+        self._thread = threading.Thread(target=self._drain, name=f"nistbench-recorder-{run.run_id}", daemon=True)
+        self._thread.start()
+
+    # --- context manager ---------------------------------------------------------------------------------
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close()
+
+    # --- samples -----------------------------------------------------------------------------------------
+
+    def pose(self, t_ns: int, position_m: Sequence[float], orientation_xyzw: Sequence[float],
+             *, frame_id: str = BOARD_FRAME) -> None:
+        """End-effector pose in the board frame: position (m) and unit quaternion (x, y, z, w)."""
+        values = (*map(float, position_m), *map(float, orientation_xyzw))
+        if len(values) != 7:
+            raise RecorderError("pose needs 3 position and 4 quaternion values")
+        self._check_finite("pose", values)
+        self._put("pose", t_ns, cdr.encode_stamped(t_ns, frame_id, values))
+
+    def twist(self, t_ns: int, linear_mps: Sequence[float], angular_radps: Sequence[float],
+              *, frame_id: str = BOARD_FRAME) -> None:
+        """End-effector velocity in the board frame: linear (m/s) and angular (rad/s)."""
+        values = (*map(float, linear_mps), *map(float, angular_radps))
+        if len(values) != 6:
+            raise RecorderError("twist needs 3 linear and 3 angular values")
+        self._check_finite("twist", values)
+        self._put("twist", t_ns, cdr.encode_stamped(t_ns, frame_id, values))
+
+    def wrench(self, t_ns: int, force_n: Sequence[float], torque_nm: Sequence[float],
+               *, frame_id: str = SENSOR_FRAME) -> None:
+        """Wrist force/torque sensor reading in the sensor frame: force (N) and torque (N m)."""
+        values = (*map(float, force_n), *map(float, torque_nm))
+        if len(values) != 6:
+            raise RecorderError("wrench needs 3 force and 3 torque values")
+        self._check_finite("wrench", values)
+        self._put("wrench", t_ns, cdr.encode_stamped(t_ns, frame_id, values))
+
+    def image(self, t_ns: int, image: bytes | np.ndarray, *, frame_id: str = CAMERA_FRAME) -> None:
+        """A wrist camera frame: JPEG bytes, or an (H, W, 3) uint8 RGB array that the writer thread encodes."""
+        if isinstance(image, (bytes, bytearray, memoryview)):
+            data = bytes(image)
+            if data[:2] != b"\xff\xd8":
+                raise RecorderError("image bytes are not JPEG (no SOI marker)")
+            self._put("image", t_ns, cdr.encode_compressed_image(t_ns, frame_id, "jpeg", data))
+            return
+        array = np.asarray(image)
+        if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
+            raise RecorderError(f"image must be an (H, W, 3) uint8 RGB array, got {array.dtype} {array.shape}")
+        array = array.copy()  # the caller may reuse its buffer
+        quality = self._jpeg_quality
+
+        def encode() -> bytes:
+            import cv2
+
+            ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(array, cv2.COLOR_RGB2BGR),
+                                    [cv2.IMWRITE_JPEG_QUALITY, quality])
+            if not ok:
+                raise RecorderError("OpenCV failed to encode an image")
+            return cdr.encode_compressed_image(t_ns, frame_id, "jpeg", jpeg.tobytes())
+
+        self._put("image", t_ns, encode)
+
+    def camera_info(self, t_ns: int, *, width: int, height: int, k: Sequence[float],
+                    d: Sequence[float] = (), distortion_model: str = "plumb_bob",
+                    frame_id: str = CAMERA_FRAME) -> None:
+        """Wrist camera intrinsics: 3x3 matrix ``k`` (row-major, pixels) and distortion ``d``."""
+        k = [float(v) for v in np.asarray(k, dtype=float).reshape(-1)]
+        if len(k) != 9:
+            raise RecorderError("camera_info needs a 3x3 intrinsic matrix k")
+        self._check_finite("camera_info", [*k, *map(float, d)])
+        p = [k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0]
+        r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+        self._put("camera_info", t_ns, cdr.encode_camera_info(
+            t_ns, frame_id, height=int(height), width=int(width), distortion_model=distortion_model,
+            d=[float(v) for v in d], k=k, r=r, p=p))
+
+    def primitive(self, t_ns: int, name: str, params: Mapping[str, float] | None = None,
+                  *, frame_id: str = BOARD_FRAME) -> None:
+        """The controller primitive active from ``t_ns`` on, with its parameters (SI units in their names)."""
+        params = {str(k): float(v) for k, v in (params or {}).items()}
+        if self.domain is not None and name not in self.domain.actions:
+            raise RecorderError(f"primitive {name!r} is not an action of domain {self.domain.name!r} "
+                                f"({', '.join(self.domain.actions)})")
+        self._check_finite("primitive", list(params.values()))
+        with self._lock:
+            index = self._primitive_index
+            self._primitive_index += 1
+        self._put("primitive", t_ns, cdr.encode_primitive(t_ns, frame_id, name, index, params))
+
+    def truth(self, t_ns: int, state: str, predicates: Mapping[str, bool],
+              measures: Mapping[str, float] | None = None, *, frame_id: str = BOARD_FRAME) -> None:
+        """Ground-truth symbolic state and predicate values (simulation), with the measures behind them."""
+        predicates = {str(k): bool(v) for k, v in predicates.items()}
+        measures = {str(k): float(v) for k, v in (measures or {}).items()}
+        if self.domain is not None:
+            self.domain.check_truth(state, predicates)
+        self._check_finite("truth", list(measures.values()))
+        self._put("truth", t_ns, cdr.encode_symbolic_state(t_ns, frame_id, state, predicates, measures))
+
+    def write_serialized(self, stream: str, t_ns: int, data: bytes, *, log_time_ns: int | None = None) -> None:
+        """Write an already CDR-serialized message of ``stream`` (e.g. replayed from a ROS 2 bag)."""
+        if stream not in self._channels:
+            raise RecorderError(f"unknown stream {stream!r}; streams are {', '.join(self._channels)}")
+        self._put(stream, t_ns, data, log_time_ns)
+
+    # --- outcome and closing -----------------------------------------------------------------------------
+
+    def set_outcome(self, outcome: str) -> None:
+        """The run's outcome, written to the ``run`` metadata when the recorder closes."""
+        if outcome not in OUTCOMES:
+            raise RecorderError(f"outcome must be one of {OUTCOMES}, got {outcome!r}")
+        self._outcome = outcome
+
+    def close(self, outcome: str | None = None) -> Path:
+        """Finish the file (summary, indexes, final ``run`` metadata) and move it to its final name."""
+        if outcome is not None:
+            self.set_outcome(outcome)
+        if self._closed:
+            return self.path
+        with self._lock:
+            self._closing = True
+        self._thread.join()
+        self._closed = True
+        if self._error is not None:
+            self._file.close()
+            raise RecorderError(f"recording failed, partial file kept: {self._error}", path=self._partial)
+        end = self._last_stamp_ns
+        final = replace(self.run, outcome=self._outcome or "incomplete", end_time_ns=end)
+        self._writer.add_metadata(RunInfo.metadata_name, final.to_metadata())
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        os.replace(self._partial, self.path)
+        return self.path
+
+    # --- internals ---------------------------------------------------------------------------------------
+
+    def _check_finite(self, stream: str, values: Sequence[float]) -> None:
+        if not _finite(values):
+            raise RecorderError(f"{stream} sample has NaN or inf values: {list(values)}")
+
+    def _put(self, stream: str, t_ns: int, payload: bytes | Callable[[], bytes],
+             log_time_ns: int | None = None) -> None:
+        if self._error is not None:
+            raise RecorderError(f"the writer thread failed: {self._error}", path=self._partial)
+        t_ns = int(t_ns)
+        channel = self._channels[stream]
+        with self._lock:
+            if self._closing:
+                raise RecorderError("the recorder is closed", path=self.path)
+            if log_time_ns is None:
+                log_time_ns = t_ns if self._clock == "stamp" else self._wall_minus_mono + time.monotonic_ns()
+                log_time_ns = max(log_time_ns, channel.last_log_ns)  # the wall clock never steps back here
+            if t_ns < channel.last_stamp_ns:
+                raise RecorderError(f"{stream} time went backwards: {t_ns} ns after {channel.last_stamp_ns} ns")
+            if log_time_ns < channel.last_log_ns:
+                raise RecorderError(f"{stream} log time went backwards: {log_time_ns} < {channel.last_log_ns}")
+            channel.last_stamp_ns = t_ns
+            channel.last_log_ns = log_time_ns
+            sequence = channel.sequence
+            channel.sequence += 1
+            if self._last_stamp_ns is None or t_ns > self._last_stamp_ns:
+                self._last_stamp_ns = t_ns
+            self._queue.append((stream, log_time_ns, t_ns, sequence, payload))
+
+    def _channel_id(self, stream: str) -> int:
+        spec = CHANNEL_BY_STREAM[stream]
+        schema_id = self._writer.register_schema(spec.schema, SCHEMA_ENCODING,
+                                                 message_definition(spec.schema).encode())
+        channel_id = self._writer.register_channel(spec.topic, MESSAGE_ENCODING, schema_id,
+                                                   {"offered_qos_profiles": spec.qos})
+        self._channel_ids[stream] = channel_id
+        return channel_id
+
+    def _drain(self) -> None:
+        queue, writer, stats = self._queue, self._writer, self.stats
+        ids = self._channel_ids
+        interval = self._flush_interval_ns
+        last_flush_log: int | None = None
+        last_flush_wall = time.monotonic_ns()
+        try:
+            while True:
+                if not queue:
+                    if self._closing:
+                        return
+                    if time.monotonic_ns() - last_flush_wall >= interval:
+                        writer.flush()
+                        stats.flushes += 1
+                        last_flush_wall = time.monotonic_ns()
+                    time.sleep(0.002)
+                    continue
+                stats.max_backlog = max(stats.max_backlog, len(queue))
+                while queue:
+                    stream, log_ns, stamp_ns, sequence, payload = queue.popleft()
+                    if not isinstance(payload, bytes):
+                        payload = payload()
+                    channel_id = ids.get(stream) or self._channel_id(stream)
+                    writer.add_message(channel_id, log_ns, payload, stamp_ns, sequence)
+                    stats.messages[stream] += 1
+                    if last_flush_log is None:
+                        last_flush_log = log_ns
+                    elif log_ns - last_flush_log >= interval:
+                        writer.flush()
+                        stats.flushes += 1
+                        last_flush_log, last_flush_wall = log_ns, time.monotonic_ns()
+                if time.monotonic_ns() - last_flush_wall >= interval:
+                    writer.flush()
+                    stats.flushes += 1
+                    last_flush_wall = time.monotonic_ns()
+        except BaseException as exc:  # surfaced to the caller on its next call and at close
+            self._error = exc
