@@ -1,0 +1,178 @@
+"""The frames table: one row per camera frame, everything an estimator may know at that frame.
+
+No look-ahead: every value in a row comes from samples with log time at or before the frame's log time ``t_ns``.
+For each motion/force signal a row holds the latest sample (``<signal>``) and the mean, min and max over the
+frame's interval — the samples after the previous frame up to this one (``<signal>_mean|_min|_max``), so no
+sample is dropped between frames and longer trailing windows are rolling operations over rows of one run.
+``n_samples`` counts the interval's motion/force samples (0: the last value is held).
+
+Columns: ``run_id``, ``task``, ``frame`` (index of the camera frame in its run, also the image index),
+``t_ns``, ``stamp_ns``, ``t_s`` (seconds since the run's first message), ``action`` and ``primitive_index``
+(the primitive active at the frame), the signals, ``truth_state`` and ``truth:<predicate>`` where the run has
+ground truth, and ``label`` where labels were given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from nistbench.dataset.manifest import Dataset, write_parquet_atomic
+from nistbench.progress import track
+from nistbench.recording import Run, read_run
+
+FRAMES_VERSION = 1  # bump when the table's definition changes: it invalidates every cache
+
+SIGNALS: dict[str, tuple[str, ...]] = {
+    "pose": ("x_m", "y_m", "z_m"),
+    "twist": ("vx_mps", "vy_mps", "vz_mps", "wx_radps", "wy_radps", "wz_radps"),
+    "wrench": ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm"),
+}
+DERIVED = {  # derived per sample, before aggregation, so their min/max are exact
+    "force_norm_n": ("wrench", lambda df: np.linalg.norm(df[["fx_n", "fy_n", "fz_n"]].to_numpy(), axis=1)),
+    "torque_norm_nm": ("wrench", lambda df: np.linalg.norm(df[["tx_nm", "ty_nm", "tz_nm"]].to_numpy(), axis=1)),
+    "lateral_speed_mps": ("twist", lambda df: np.hypot(df["vx_mps"].to_numpy(), df["vy_mps"].to_numpy())),
+}
+STREAMS_READ = ("pose", "twist", "wrench", "image", "primitive", "truth")
+
+
+def signal_names() -> list[str]:
+    return [c for cols in SIGNALS.values() for c in cols] + list(DERIVED)
+
+
+def _interval_stats(sample_t: np.ndarray, values: np.ndarray, frame_t: np.ndarray) -> dict[str, np.ndarray]:
+    """Latest value and mean/min/max over each frame's interval; ``values`` is (N, K), result rows per frame."""
+    end = np.searchsorted(sample_t, frame_t, side="right")  # samples [0, end) are at or before the frame
+    start = np.concatenate([[0], end[:-1]])
+    count = end - start
+    n_frames, k = len(frame_t), values.shape[1]
+    last = np.full((n_frames, k), np.nan)
+    has = end > 0
+    last[has] = values[end[has] - 1]
+    mean, lo, hi = last.copy(), last.copy(), last.copy()
+    nonempty = count > 0
+    if nonempty.any() and len(values):
+        starts = start[nonempty]
+        sums = np.add.reduceat(values, starts, axis=0)
+        mins = np.minimum.reduceat(values, starts, axis=0)
+        maxs = np.maximum.reduceat(values, starts, axis=0)
+        # reduceat reduces up to the next start; intervals are contiguous, so only the last one can overrun
+        tail = end[nonempty][-1]
+        if tail < len(values):
+            idx = starts[-1]
+            sums[-1] = values[idx:tail].sum(axis=0)
+            mins[-1] = values[idx:tail].min(axis=0)
+            maxs[-1] = values[idx:tail].max(axis=0)
+        mean[nonempty] = sums / count[nonempty, None]
+        lo[nonempty], hi[nonempty] = mins, maxs
+    return {"last": last, "mean": mean, "min": lo, "max": hi, "count": count}
+
+
+def run_frames(run: Run, *, labels: pd.DataFrame | None = None) -> pd.DataFrame:
+    """The frames table of one run. ``labels``: segments with ``start_ns``, ``end_ns``, ``state``."""
+    images = run.images
+    frame_t = images["t_ns"].to_numpy(np.int64)
+    out: dict[str, object] = {
+        "run_id": run.run_id,
+        "task": run.info.task,
+        "frame": np.arange(len(images), dtype=np.int64),
+        "t_ns": frame_t,
+        "stamp_ns": images["stamp_ns"].to_numpy(np.int64),
+        "t_s": (frame_t - run.start_ns) / 1e9,
+    }
+    prim = run.primitive
+    k = np.searchsorted(prim["t_ns"].to_numpy(np.int64), frame_t, side="right") - 1
+    out["action"] = np.where(k >= 0, prim["name"].to_numpy(object)[np.maximum(k, 0)], None)
+    out["primitive_index"] = np.where(k >= 0, prim["index"].to_numpy(np.int64)[np.maximum(k, 0)], -1)
+
+    counts = []
+    for stream, columns in SIGNALS.items():
+        df = run.streams[stream]
+        derived = [name for name, (src, _) in DERIVED.items() if src == stream]
+        values = np.column_stack([df[c].to_numpy(float) for c in columns]
+                                 + [DERIVED[name][1](df) for name in derived]) if len(df) else \
+            np.empty((0, len(columns) + len(derived)))
+        stats = _interval_stats(df["t_ns"].to_numpy(np.int64), values, frame_t)
+        for j, name in enumerate((*columns, *derived)):
+            out[name] = stats["last"][:, j]
+            for agg in ("mean", "min", "max"):
+                out[f"{name}_{agg}"] = stats[agg][:, j]
+        counts.append(stats["count"])
+    out["n_samples"] = np.min(counts, axis=0).astype(np.int64)
+
+    table = pd.DataFrame(out)
+    truth = run.truth
+    if truth is not None and len(truth):
+        idx = np.searchsorted(truth["t_ns"].to_numpy(np.int64), frame_t, side="right") - 1
+        valid = idx >= 0
+        table["truth_state"] = np.where(valid, truth["state"].to_numpy(object)[np.maximum(idx, 0)], None)
+        predicates = run.domain.predicate_names if run.domain is not None else \
+            [c for c in truth.columns if truth[c].dtype == bool]
+        for name in predicates:
+            col = truth[name].to_numpy(bool)[np.maximum(idx, 0)]
+            table[f"truth:{name}"] = pd.array(np.where(valid, col, False), dtype="boolean")
+            table.loc[~valid, f"truth:{name}"] = pd.NA
+    if labels is not None:
+        table["label"] = expand_segments(labels, frame_t)
+    return table
+
+
+def expand_segments(segments: pd.DataFrame, t_ns: np.ndarray) -> np.ndarray:
+    """Per-time state of segments [start_ns, end_ns) (the last segment includes its end); None where uncovered."""
+    seg = segments.sort_values("start_ns")
+    starts, ends = seg["start_ns"].to_numpy(np.int64), seg["end_ns"].to_numpy(np.int64)
+    i = np.searchsorted(starts, t_ns, side="right") - 1
+    inside = (i >= 0) & ((t_ns < ends[np.maximum(i, 0)]) | ((i == len(seg) - 1) & (t_ns == ends[-1])))
+    return np.where(inside, seg["state"].to_numpy(object)[np.maximum(i, 0)], None)
+
+
+def _one(path: str) -> pd.DataFrame:
+    return run_frames(read_run(path, streams=STREAMS_READ))
+
+
+def _cache_key(dataset: Dataset, labels: Mapping[str, pd.DataFrame] | None) -> str:
+    parts = {
+        "version": FRAMES_VERSION,
+        "runs": sorted(zip(dataset.manifest["run_id"], dataset.manifest["content_key"])),
+        "labels": None if labels is None else {
+            run_id: hashlib.sha256(pd.util.hash_pandas_object(df, index=False).values.tobytes()).hexdigest()
+            for run_id, df in sorted(labels.items())
+        },
+    }
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:24]
+
+
+def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] | None = None, cache: bool = True,
+           jobs: int = 1, progress: bool = False) -> pd.DataFrame:
+    """The frames table of every run of ``dataset``, cached as Parquet keyed by the runs' content.
+
+    ``labels`` maps run ids to label segments (``start_ns``, ``end_ns``, ``state``); it fills the ``label``
+    column. A second call on unchanged runs reads the cache; a changed run changes the key and rebuilds.
+    """
+    if not isinstance(dataset, Dataset):
+        dataset = Dataset.open(dataset, progress=progress)
+    key = _cache_key(dataset, labels)
+    cache_path = dataset.cache_dir() / f"frames-{key}.parquet"
+    if cache and cache_path.exists():
+        return pd.read_parquet(cache_path)
+    paths = [str(dataset.path(r)) for r in dataset.run_ids]
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            parts = list(track(pool.map(_one, paths), "frames table", total=len(paths), enabled=progress))
+    else:
+        parts = list(track(map(_one, paths), "frames table", total=len(paths), enabled=progress))
+    if labels is not None:
+        parts = [p.assign(label=expand_segments(labels[p["run_id"].iloc[0]], p["t_ns"].to_numpy())
+                          if p["run_id"].iloc[0] in labels else None) for p in parts]
+    table = pd.concat(parts, ignore_index=True)
+    table["run_id"] = table["run_id"].astype("category")
+    table["task"] = table["task"].astype("category")
+    if cache:
+        write_parquet_atomic(table, cache_path)
+    return table

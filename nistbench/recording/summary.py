@@ -1,0 +1,108 @@
+"""What a recording holds, from its summary section alone (no message is decoded): fast enough for a manifest."""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.reader import SeekingReader
+
+from nistbench.errors import FileMissingError, FormatError, NotMcapError, RecordingError, TruncatedError
+from nistbench.recording.metadata import RunInfo, TaskInfo
+from nistbench.recording.scan import MAGIC
+from nistbench.recording.schema import CHANNEL_BY_STREAM
+
+_FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
+_DATA_END_LEN = 1 + 8 + 4
+
+
+@dataclass(frozen=True)
+class ChannelSummary:
+    topic: str
+    schema: str
+    messages: int
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    path: Path
+    info: RunInfo
+    task: TaskInfo | None
+    start_ns: int
+    end_ns: int
+    channels: tuple[ChannelSummary, ...]
+    size_bytes: int
+    content_key: str  # changes whenever the file's content does
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def count(self, stream: str) -> int:
+        topic = CHANNEL_BY_STREAM[stream].topic
+        return sum(c.messages for c in self.channels if c.topic == topic)
+
+    @property
+    def frames(self) -> int:
+        return self.count("image")
+
+
+def content_key(path: Path) -> str:
+    """File size plus the data-section and summary CRCs the writer stored: a content hash read in two seeks.
+
+    Files written without a data-section CRC (other tools) fall back to hashing the file.
+    """
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        f.seek(size - len(MAGIC) - _FOOTER_LEN)
+        tail = f.read()
+        if len(tail) != len(MAGIC) + _FOOTER_LEN or tail[-8:] != MAGIC:
+            raise TruncatedError("no footer: the file is incomplete", path=path)
+        summary_start, _, summary_crc = struct.unpack_from("<QQI", tail, 9)
+        data_end_at = (summary_start or size - len(MAGIC) - _FOOTER_LEN) - _DATA_END_LEN
+        f.seek(data_end_at)
+        data_end = f.read(_DATA_END_LEN)
+    data_crc = struct.unpack_from("<I", data_end, 9)[0] if data_end[:1] == b"\x0f" else 0
+    if data_crc == 0:
+        import hashlib
+
+        return f"{size}-sha256-{hashlib.sha256(path.read_bytes()).hexdigest()[:32]}"
+    return f"{size}-{data_crc:08x}-{summary_crc:08x}"
+
+
+def summarize(path: str | Path) -> RunSummary:
+    """Metadata, channel counts and time range of a recording, from its summary. Raises RecordingError."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileMissingError("no such file", path=path)
+    with open(path, "rb") as f:
+        if f.read(8) != MAGIC:
+            raise NotMcapError("not an MCAP file (no MCAP magic at the start)", path=path)
+    key = content_key(path)
+    try:
+        with open(path, "rb") as f:
+            reader = SeekingReader(f)
+            summary = reader.get_summary()
+            records = {m.name: m.metadata for m in reader.iter_metadata()}
+    except RecordingError:
+        raise
+    except Exception as exc:
+        raise RecordingError(f"summary section unreadable ({exc}); run `nistbench doctor`", path=path) from None
+    if summary is None or summary.statistics is None:
+        raise FormatError("no summary statistics; run `nistbench doctor --recover` to rewrite it", path=path)
+    if "run" not in records:
+        raise FormatError("metadata record 'run' is missing", path=path)
+    try:
+        info = RunInfo.from_metadata(records["run"])
+        task = TaskInfo.from_metadata(records["task"]) if "task" in records else None
+    except FormatError as exc:
+        raise FormatError(exc.message, path=path) from None
+    stats = summary.statistics
+    channels = tuple(
+        ChannelSummary(c.topic, summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "?",
+                       stats.channel_message_counts.get(cid, 0))
+        for cid, c in sorted(summary.channels.items())
+    )
+    return RunSummary(path, info, task, stats.message_start_time, stats.message_end_time, channels,
+                      path.stat().st_size, key)
