@@ -1,0 +1,67 @@
+"""Factories of tiny real recordings (real MCAP files through the real Recorder)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from nistbench.domain import load_domain
+from nistbench.recording import Recorder, RunInfo, TaskInfo
+
+os.environ.setdefault("RERUN_ANALYTICS", "false")
+
+T0 = 1_700_000_000_000_000_000
+TASK = TaskInfo(name="round-12mm", family="round-peg", part_dims_m=(0.012,), hole_dims_m=(0.012199,),
+                clearance_m=0.000199, part_length_m=0.05, insertion_depth_m=0.025)
+
+
+@pytest.fixture(scope="session")
+def domain():
+    return load_domain()
+
+
+def synthetic_samples(n: int = 300, rate_hz: float = 100.0, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    t = T0 + (np.arange(n) * (1e9 / rate_hz)).astype(np.int64)
+    return {"t": t, "pos": rng.normal(0, 0.01, (n, 3)), "lin": rng.normal(0, 0.01, (n, 3)),
+            "ang": rng.normal(0, 0.1, (n, 3)), "force": rng.normal(0, 2, (n, 3)), "torque": rng.normal(0, 0.1, (n, 3))}
+
+
+@pytest.fixture
+def make_run(tmp_path, domain):
+    """make_run(name, n=300, fps_every=10, truth=True, skip=()) -> (path, samples) of a real recording."""
+
+    def make(name: str = "run-0000", *, n: int = 300, every: int = 10, truth: bool = True, skip=(), seed=0,
+             folder=None):
+        s = synthetic_samples(n, seed=seed)
+        folder = folder or tmp_path
+        path = folder / f"{name}.mcap"
+        images = []
+        rng = np.random.default_rng(seed + 1)
+        with Recorder(path, run=RunInfo(run_id=name, task="round-12mm", source="sim", seed=seed, start_time_ns=T0),
+                      task=TASK, domain=domain, clock="stamp", source_config={"seed": seed}) as rec:
+            rec.camera_info(T0, width=32, height=24, k=[30, 0, 16, 0, 30, 12, 0, 0, 1])
+            for i, t in enumerate(s["t"]):
+                if i % 100 == 0 and "primitive" not in skip:
+                    rec.primitive(t, domain.actions[(i // 100) % len(domain.actions)], {"speed_mps": 0.01 * i})
+                rec.pose(t, s["pos"][i], (0, 0, 0, 1))
+                rec.twist(t, s["lin"][i], s["ang"][i])
+                if "wrench" not in skip:
+                    rec.wrench(t, s["force"][i], s["torque"][i])
+                if i % every == 0:
+                    yy, xx = np.mgrid[0:24, 0:32]  # smooth content: JPEG keeps it within a few grey levels
+                    image = np.dstack([xx * 8, yy * 10, np.full_like(xx, rng.integers(0, 255))]).astype(np.uint8)
+                    images.append(image)
+                    rec.image(t, image)
+                    if truth:
+                        state = domain.state_names[(i // every) % len(domain.state_names)]
+                        row = domain.state(state).values
+                        rec.truth(t, state, {p: bool(v) for p, v in zip(domain.predicate_names, row)},
+                                  {"depth_m": i * 1e-4})
+            rec.set_outcome("success")
+        s["images"] = images
+        return path, s
+
+    return make

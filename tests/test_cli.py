@@ -1,0 +1,47 @@
+"""The README's main job, through the real command line."""
+
+import subprocess
+import sys
+
+from typer.testing import CliRunner
+
+from nistbench.cli import app
+from nistbench.recording import read_run
+
+runner = CliRunner()
+
+
+def test_record_info_doctor_export(tmp_path):
+    out = tmp_path / "demo"
+    result = runner.invoke(app, ["record", "--source", "scripted", "--runs", "3", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    runs = sorted((out / "runs").glob("*.mcap"))
+    assert len(runs) == 3
+    again = runner.invoke(app, ["record", "--runs", "3", "--out", str(out)])
+    assert "kept 3 existing" in again.output  # resumable
+
+    info = runner.invoke(app, ["info", str(out)])
+    assert info.exit_code == 0 and "3 runs" in info.output and "round-12mm" in info.output
+    info = runner.invoke(app, ["info", str(runs[0])])
+    assert info.exit_code == 0
+    for text in ("/robot/wrench", "100.0", "frames", read_run(runs[0]).info.outcome):
+        assert text in info.output
+
+    doctor = runner.invoke(app, ["doctor", str(runs[0])])
+    assert doctor.exit_code == 0 and doctor.output.startswith("ok")
+
+    export = runner.invoke(app, ["export", str(out), "--to", "parquet"])
+    assert export.exit_code == 0, export.output
+    import pandas as pd
+
+    frames = pd.read_parquet(out / "export" / "parquet" / "frames.parquet")
+    wrench = pd.read_parquet(out / "export" / "parquet" / "wrench.parquet")
+    assert len(frames) == sum(len(read_run(p).images) for p in runs)
+    assert set(wrench["run_id"]) == {p.stem for p in runs}
+
+
+def test_console_script_help():
+    result = subprocess.run([sys.executable, "-m", "nistbench.cli", "--help"], capture_output=True, text=True)
+    assert result.returncode == 0
+    for command in ("record", "info", "doctor", "export"):
+        assert command in result.stdout

@@ -1,0 +1,104 @@
+"""The frames table: one row per camera frame, no look-ahead, exact interval statistics, content-keyed cache."""
+
+import importlib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from nistbench.dataset import Dataset, frames, run_frames
+from nistbench.dataset.frames import expand_segments
+from nistbench.recording import read_run
+
+frames_module = importlib.import_module("nistbench.dataset.frames")
+
+
+def test_one_row_per_frame_with_truth_and_action(make_run, domain):
+    path, s = make_run(n=300, every=10)
+    table = run_frames(read_run(path))
+    assert len(table) == 30
+    assert table["frame"].tolist() == list(range(30))
+    np.testing.assert_array_equal(table["t_ns"], s["t"][::10])
+    assert table["action"].iloc[0] == "Prepare" and table["action"].iloc[10] == "MakeContact"
+    assert table["truth_state"].iloc[:7].tolist() == list(domain.state_names)
+    assert table["truth:visual-fallen"].iloc[6]  # FALLEN
+    assert table["t_s"].iloc[1] == pytest.approx(0.1)
+
+
+def test_interval_statistics_match_brute_force(make_run):
+    path, s = make_run(n=300, every=10)
+    table = run_frames(read_run(path))
+    force = np.linalg.norm(s["force"], axis=1)
+    for k in (0, 1, 7, 29):
+        lo = 0 if k == 0 else 10 * (k - 1) + 1
+        hi = 10 * k + 1  # samples at or before frame k
+        assert table["fz_n"].iloc[k] == s["force"][hi - 1, 2]
+        assert table["fz_n_mean"].iloc[k] == pytest.approx(s["force"][lo:hi, 2].mean())
+        assert table["force_norm_n_max"].iloc[k] == pytest.approx(force[lo:hi].max())
+        assert table["vx_mps_min"].iloc[k] == pytest.approx(s["lin"][lo:hi, 0].min())
+        assert table["n_samples"].iloc[k] == hi - lo
+
+
+def test_no_look_ahead(make_run, tmp_path):
+    """Changing every sample after frame k's time leaves rows 0..k unchanged."""
+    path, s = make_run(n=300, every=10)
+    run = read_run(path)
+    before = run_frames(run)
+    k = 12
+    t_k = before["t_ns"].iloc[k]
+    for stream in ("pose", "twist", "wrench"):
+        df = run.streams[stream]
+        numeric = [c for c in df.columns if c.endswith(("_m", "_mps", "_radps", "_n", "_nm"))]
+        df.loc[df["t_ns"] > t_k, numeric] = 1e6
+    run.streams["primitive"].loc[run.streams["primitive"]["t_ns"] > t_k, "name"] = "Insert"
+    after = run_frames(run)
+    pd.testing.assert_frame_equal(before.iloc[: k + 1], after.iloc[: k + 1])
+    assert not before.iloc[k + 1 :].equals(after.iloc[k + 1 :])
+
+
+def _dataset(make_run, tmp_path, n_runs=3):
+    runs = tmp_path / "ds" / "runs"
+    runs.mkdir(parents=True)
+    for i in range(n_runs):
+        make_run(f"run-{i:04d}", seed=i, folder=runs)
+    return tmp_path / "ds"
+
+
+def test_dataset_frames_are_cached_and_rebuilt_on_change(make_run, tmp_path, monkeypatch):
+    root = _dataset(make_run, tmp_path)
+    first = frames(root)
+    assert len(first) == 90 and set(first["run_id"]) == {"run-0000", "run-0001", "run-0002"}
+    assert list((root / ".cache").glob("frames-*.parquet"))
+
+    def no_reading(path):
+        raise AssertionError("the cache was not used")
+
+    monkeypatch.setattr(frames_module, "_one", no_reading)
+    pd.testing.assert_frame_equal(frames(root), first)
+    monkeypatch.undo()
+
+    (root / "runs" / "run-0001.mcap").unlink()
+    make_run("run-0001", seed=99, folder=root / "runs", n=200)
+    changed = frames(root)
+    assert len(changed) == 80  # the changed run (20 frames now) was rebuilt
+    assert len(list((root / ".cache").glob("frames-*.parquet"))) == 2
+
+
+def test_parallel_build_equals_serial(make_run, tmp_path):
+    root = _dataset(make_run, tmp_path)
+    pd.testing.assert_frame_equal(frames(root, cache=False, jobs=2), frames(root, cache=False))
+
+
+def test_labels_join(make_run, tmp_path):
+    root = _dataset(make_run, tmp_path, n_runs=1)
+    ds = Dataset.open(root)
+    t = read_run(ds.path("run-0000")).images["t_ns"].to_numpy()
+    segments = pd.DataFrame({"start_ns": [t[0], t[10]], "end_ns": [t[10], t[-1]], "state": ["FREE", "ONSURFACE"]})
+    table = frames(ds, labels={"run-0000": segments})
+    assert table["label"].iloc[:10].eq("FREE").all() and table["label"].iloc[10:].eq("ONSURFACE").all()
+
+
+def test_expand_segments_leaves_uncovered_times_empty():
+    seg = pd.DataFrame({"start_ns": [10, 20], "end_ns": [20, 30], "state": ["A", "B"]})
+    out = expand_segments(seg, np.array([5, 10, 19, 20, 30, 31]))
+    assert out.tolist() == [None, "A", "A", "B", "B", None]

@@ -1,0 +1,145 @@
+"""Recorder -> file -> read_run gives back exactly what was written; the Recorder refuses bad calls."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from conftest import T0, TASK
+from nistbench.errors import RecorderError
+from nistbench.recording import Recorder, RunInfo, partial_path, read_run
+
+
+def test_round_trip(make_run, domain):
+    path, s = make_run(n=300, every=10)
+    run = read_run(path)
+    assert run.info.run_id == "run-0000" and run.info.outcome == "success" and run.info.seed == 0
+    assert run.task == TASK
+    assert run.domain.state_names == domain.state_names
+    assert run.attachments["source_config.json"]
+    np.testing.assert_array_equal(run.pose["t_ns"], s["t"])
+    np.testing.assert_array_equal(run.pose["stamp_ns"], s["t"])
+    np.testing.assert_array_equal(run.pose[["x_m", "y_m", "z_m"]].to_numpy(), s["pos"])
+    np.testing.assert_array_equal(run.twist[["wx_radps", "wy_radps", "wz_radps"]].to_numpy(), s["ang"])
+    np.testing.assert_array_equal(run.wrench[["fx_n", "fy_n", "fz_n"]].to_numpy(), s["force"])
+    np.testing.assert_array_equal(run.wrench[["tx_nm", "ty_nm", "tz_nm"]].to_numpy(), s["torque"])
+    assert run.wrench["frame_id"].unique().tolist() == ["ft_sensor"]
+    assert len(run.images) == 30
+    decoded = run.image(3)
+    assert decoded.shape == (24, 32, 3)
+    assert np.abs(decoded.astype(int) - s["images"][3]).mean() < 4  # JPEG is lossy
+    assert run.primitive["name"].tolist() == ["Prepare", "MakeContact", "Search"]
+    assert run.primitive["params"].iloc[1] == {"speed_mps": 1.0}
+    assert run.truth["state"].iloc[:3].tolist() == list(domain.state_names[:3])
+    assert run.truth["motion-force-in-contact"].iloc[1]  # ONSURFACE
+    assert run.truth["depth_m"].iloc[2] == pytest.approx(20 * 1e-4)
+    assert run.streams["camera_info"]["k"].iloc[0][0] == 30
+    assert run.duration_s == pytest.approx(2.99)
+
+
+def test_jpeg_bytes_pass_through(tmp_path):
+    import cv2
+
+    ok, jpeg = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    path = tmp_path / "j.mcap"
+    with _minimal(path) as rec:
+        rec.image(T0 + 5, jpeg.tobytes())
+    assert read_run(path).images["data"].iloc[-1] == jpeg.tobytes()
+
+
+def _minimal(path, **kwargs):
+    rec = Recorder(path, run=RunInfo(run_id=path.stem, task="t", source="robot"), clock="stamp", **kwargs)
+    rec.pose(T0, (0, 0, 0), (0, 0, 0, 1))
+    rec.twist(T0, (0, 0, 0), (0, 0, 0))
+    rec.wrench(T0, (0, 0, 0), (0, 0, 0))
+    rec.primitive(T0, "Prepare")
+    rec.image(T0, np.zeros((8, 8, 3), np.uint8))
+    return rec
+
+
+def test_refuses_existing_file_unless_asked(tmp_path):
+    path = tmp_path / "a.mcap"
+    _minimal(path).close()
+    before = path.read_bytes()
+    with pytest.raises(RecorderError, match="exists"):
+        Recorder(path, run=RunInfo(run_id="a", task="t", source="robot"))
+    assert path.read_bytes() == before
+    _minimal(path, overwrite=True).close(outcome="failure")
+    assert read_run(path).info.outcome == "failure"
+
+
+def test_writes_partial_then_renames(tmp_path):
+    path = tmp_path / "p.mcap"
+    rec = _minimal(path)
+    assert partial_path(path).exists() and not path.exists()
+    rec.close()
+    assert path.exists() and not partial_path(path).exists()
+
+
+@pytest.mark.parametrize("call", [
+    lambda r: r.wrench(T0 + 1, (float("nan"), 0, 0), (0, 0, 0)),
+    lambda r: r.pose(T0 + 1, (0, 0, float("inf")), (0, 0, 0, 1)),
+    lambda r: r.pose(T0 + 1, (0, 0), (0, 0, 0, 1)),
+    lambda r: r.wrench(T0 - 1, (0, 0, 0), (0, 0, 0)),  # backwards
+    lambda r: r.image(T0 + 1, np.zeros((8, 8), np.uint8)),
+    lambda r: r.image(T0 + 1, b"not a jpeg"),
+    lambda r: r.primitive(T0 + 1, "Dance"),  # not an action of the domain
+    lambda r: r.truth(T0 + 1, "FLYING", {}),
+    lambda r: r.write_serialized("nope", T0 + 1, b""),
+])
+def test_refuses_bad_samples(tmp_path, domain, call):
+    rec = _minimal(tmp_path / "bad.mcap", domain=domain)
+    with pytest.raises(Exception) as info:
+        call(rec)
+    assert info.type.__module__.startswith("nistbench")
+    rec.close()
+    assert len(read_run(tmp_path / "bad.mcap").wrench) == 1  # nothing bad was written, the rest was kept
+
+
+def test_closed_recorder_refuses(tmp_path):
+    rec = _minimal(tmp_path / "c.mcap")
+    rec.close()
+    with pytest.raises(RecorderError, match="closed"):
+        rec.pose(T0 + 10, (0, 0, 0), (0, 0, 0, 1))
+
+
+def test_exception_in_loop_keeps_data_with_incomplete_outcome(tmp_path):
+    path = tmp_path / "e.mcap"
+    with pytest.raises(KeyError):
+        with _minimal(path) as rec:
+            rec.set_outcome("success")
+            raise KeyError("controller crashed")
+    run = read_run(path)
+    assert run.info.outcome == "success"  # what the caller said before the crash
+    path2 = tmp_path / "f.mcap"
+    with pytest.raises(KeyError):
+        with _minimal(path2):
+            raise KeyError("controller crashed")
+    assert read_run(path2).info.outcome == "incomplete"
+
+
+def test_thread_safe_concurrent_streams(tmp_path):
+    path = tmp_path / "threads.mcap"
+    rec = _minimal(path)
+    n = 2000
+
+    def writer(method, count):
+        for i in range(count):
+            t = T0 + 1 + i * 1_000_000
+            if method == "pose":
+                rec.pose(t, (i, 0, 0), (0, 0, 0, 1))
+            elif method == "twist":
+                rec.twist(t, (i, 0, 0), (0, 0, 0))
+            else:
+                rec.wrench(t, (i, 0, 0), (0, 0, 0))
+
+    threads = [threading.Thread(target=writer, args=(m, n)) for m in ("pose", "twist", "wrench")]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    rec.close()
+    run = read_run(path)
+    for table, column in ((run.pose, "x_m"), (run.twist, "vx_mps"), (run.wrench, "fx_n")):
+        assert len(table) == n + 1
+        np.testing.assert_array_equal(table[column].to_numpy()[1:], np.arange(n))
