@@ -224,14 +224,20 @@ def _run_info(path: Path) -> RunInfo:
     return RunInfo(run_id=path.stem, task="bench", source="scripted", start_time_ns=T0_NS)
 
 
+_last_stats = None  # RecorderStats of the last recorder() run, read after timing
+
+
 def recorder(path: Path, wl: Workload) -> float:
+    global _last_stats
     start = time.perf_counter()
     rec = Recorder(path, run=_run_info(path), clock="stamp")
     write = rec.write_serialized
     for stream, t_ns, data, _ in wl.serialized:
         write(stream, t_ns, data)
     rec.close()
-    return time.perf_counter() - start
+    elapsed = time.perf_counter() - start
+    _last_stats = rec.stats
+    return elapsed
 
 
 def recorder_typed(path: Path, wl: Workload) -> float:
@@ -291,15 +297,17 @@ def verify(tmp: Path, wl: Workload, console: Console) -> dict:
     for name, fn in (("recorder", recorder), ("recorder-typed", recorder_typed)):
         path = tmp / f"verify-{name}.mcap"
         fn(path, wl)
+        if name == "recorder":
+            info["recorder_stats"] = _last_stats
         run = read_run(path)
         got = {s: len(df) for s, df in run.streams.items() if len(df)}
         if got != wl.counts:
             raise SystemExit(f"ERROR: {name} file reads back with {got}, expected {wl.counts}")
-        last_pose = wl.serialized[-1][1]
-        if int(run.pose["stamp_ns"].iloc[-1]) != max(t for s, t, _, _ in wl.serialized if s == "pose") \
-                or int(run.pose["t_ns"].iloc[0]) != T0_NS or last_pose < T0_NS:
+        pose_times = [t for stream, t, _, _ in wl.serialized if stream == "pose"]
+        if (int(run.pose["t_ns"].iloc[0]), int(run.pose["stamp_ns"].iloc[-1])) != (pose_times[0], pose_times[-1]):
             raise SystemExit(f"ERROR: {name} file has wrong pose times")
-        if run.images["data"].iloc[0] != wl.typed[[s for s, _ in wl.typed].index("image")][1][1]:
+        first_jpeg = next(args[1] for stream, args in wl.typed if stream == "image")
+        if run.images["data"].iloc[0] != first_jpeg:
             raise SystemExit(f"ERROR: {name} file has a different first JPEG")
         info[name] = path.stat().st_size
         path.unlink()
@@ -335,8 +343,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-informative", action="store_true",
                         help="time only bare, bare+flush1s(+fsync) and recorder")
     args = parser.parse_args(argv)
-    repeats = args.repeats or (2 if args.quick else 5)
-    duration = args.duration or (10.0 if args.quick else 60.0)
+    repeats = max(1, args.repeats or (2 if args.quick else 5))
+    duration = max(1.0, args.duration or (10.0 if args.quick else 60.0))
     console = Console(width=max(Console().width, 132))  # the table fits when piped to a file
 
     build_start = time.perf_counter()
@@ -366,8 +374,10 @@ def main(argv: list[str] | None = None) -> int:
         sizes = verify(tmp, wl, console)
         if "mcap-ros2" not in sizes:
             variants = [v for v in variants if v.name != "mcap-ros2"]
+        stats = sizes.pop("recorder_stats")
         console.print("verified: Recorder files (write_serialized and typed) read back with read_run with the "
-                      "expected message counts; bare files have the expected counts")
+                      "expected message counts; bare files have the expected counts; Recorder made "
+                      f"{stats.flushes} flushes, max backlog {stats.max_backlog} messages")
         for r in range(repeats):
             order = variants[r % len(variants):] + variants[: r % len(variants)]  # rotate to spread drift
             for k, v in enumerate(order):
