@@ -2,6 +2,8 @@
 
 import importlib
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -70,7 +72,7 @@ def test_dataset_frames_are_cached_and_rebuilt_on_change(make_run, tmp_path, mon
     assert len(first) == 90 and set(first["run_id"]) == {"run-0000", "run-0001", "run-0002"}
     assert list((root / ".cache").glob("frames-*.parquet"))
 
-    def no_reading(path):
+    def no_reading(path, cache_path=None):
         raise AssertionError("the cache was not used")
 
     monkeypatch.setattr(frames_module, "_one", no_reading)
@@ -79,8 +81,12 @@ def test_dataset_frames_are_cached_and_rebuilt_on_change(make_run, tmp_path, mon
 
     (root / "runs" / "run-0001.mcap").unlink()
     make_run("run-0001", seed=99, folder=root / "runs", n=200)
+    read = []
+    real_read = frames_module.read_run
+    monkeypatch.setattr(frames_module, "read_run", lambda path, **kw: read.append(path) or real_read(path, **kw))
     changed = frames(root)
-    assert len(changed) == 80  # the changed run (20 frames now) was rebuilt
+    assert len(changed) == 80  # the changed run (20 frames now) was rebuilt ...
+    assert [Path(p).stem for p in read] == ["run-0001"]  # ... and only that run was read again
     assert len(list((root / ".cache").glob("frames-*.parquet"))) == 2
 
 

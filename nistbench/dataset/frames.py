@@ -132,8 +132,14 @@ def expand_segments(segments: pd.DataFrame, t_ns: np.ndarray) -> np.ndarray:
     return np.where(inside, seg["state"].to_numpy(object)[np.maximum(i, 0)], None)
 
 
-def _one(path: str) -> pd.DataFrame:
-    return run_frames(read_run(path, streams=STREAMS_READ))
+def _one(path: str, cache_path: str | None = None) -> pd.DataFrame:
+    """The frames of one run, through its per-run cache file when given (a changed run rebuilds alone)."""
+    if cache_path is not None and Path(cache_path).exists():
+        return pd.read_parquet(cache_path)
+    table = run_frames(read_run(path, streams=STREAMS_READ))
+    if cache_path is not None:
+        write_parquet_atomic(table, Path(cache_path))
+    return table
 
 
 def _cache_key(dataset: Dataset, labels: Mapping[str, pd.DataFrame] | None) -> str:
@@ -153,7 +159,8 @@ def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] 
     """The frames table of every run of ``dataset``, cached as Parquet keyed by the runs' content.
 
     ``labels`` maps run ids to label segments (``start_ns``, ``end_ns``, ``state``); it fills the ``label``
-    column. A second call on unchanged runs reads the cache; a changed run changes the key and rebuilds.
+    column. A second call on unchanged runs reads one cached table; after a run changes, only that run is read
+    again (every run's frames are also cached on their own, keyed by its content).
     """
     if not isinstance(dataset, Dataset):
         dataset = Dataset.open(dataset, progress=progress)
@@ -162,11 +169,14 @@ def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] 
     if cache and cache_path.exists():
         return pd.read_parquet(cache_path)
     paths = [str(dataset.path(r)) for r in dataset.run_ids]
+    run_caches = [str(dataset.cache_dir() / "runs" / f"{run_id}-{content}-v{FRAMES_VERSION}.parquet") if cache
+                  else None for run_id, content in zip(dataset.run_ids, dataset.manifest["content_key"])]
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            parts = list(track(pool.map(_one, paths), "frames table", total=len(paths), enabled=progress))
+            parts = list(track(pool.map(_one, paths, run_caches), "frames table", total=len(paths),
+                               enabled=progress))
     else:
-        parts = list(track(map(_one, paths), "frames table", total=len(paths), enabled=progress))
+        parts = list(track(map(_one, paths, run_caches), "frames table", total=len(paths), enabled=progress))
     if labels is not None:
         parts = [p.assign(label=expand_segments(labels[p["run_id"].iloc[0]], p["t_ns"].to_numpy())
                           if p["run_id"].iloc[0] in labels else None) for p in parts]
