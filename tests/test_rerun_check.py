@@ -3,13 +3,17 @@
 import os
 import shutil
 import subprocess
+import sys
+from pathlib import Path
 
 from nistbench.sources.scripted import record_scripted_run
 
 
 def rerun():
-    exe = shutil.which("rerun")
-    assert exe, "the rerun binary (rerun-sdk) is not on PATH"
+    """The rerun CLI installed with rerun-sdk beside this interpreter (the venv need not be activated)."""
+    beside = Path(sys.executable).parent / "rerun"
+    exe = str(beside) if beside.exists() else shutil.which("rerun")
+    assert exe, "the rerun binary (rerun-sdk) is neither beside python nor on PATH"
     return exe
 
 

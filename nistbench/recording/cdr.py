@@ -165,11 +165,16 @@ def _stamped_struct(frame_id: str, n: int) -> struct.Struct:
     return struct.Struct(f"<4siII{len(raw) + 1}s{pad}x{n}d")
 
 
+@lru_cache(maxsize=64)
+def _frame_bytes(frame_id: str) -> bytes:
+    return frame_id.encode() + b"\x00"
+
+
 def encode_stamped(t_ns: int, frame_id: str, values: Sequence[float]) -> bytes:
     """A std_msgs/Header followed by len(values) float64 (pose: 7, twist and wrench: 6)."""
     sec, nsec = split_stamp(t_ns)
-    s = _stamped_struct(frame_id, len(values))
-    return s.pack(ENCAPSULATION, sec, nsec, len(frame_id.encode()) + 1, frame_id.encode() + b"\x00", *values)
+    raw = _frame_bytes(frame_id)
+    return _stamped_struct(frame_id, len(values)).pack(ENCAPSULATION, sec, nsec, len(raw), raw, *values)
 
 
 def decode_stamped(data: bytes, n: int) -> tuple:

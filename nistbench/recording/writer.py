@@ -16,7 +16,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -48,13 +48,14 @@ def partial_path(path: str | Path) -> Path:
     return path.with_name(path.name + PARTIAL_SUFFIX)
 
 
-@dataclass
+@dataclass(frozen=True)
 class RecorderStats:
-    """Counters of a recording; ``max_backlog`` is the most samples that waited for the writer thread."""
+    """Counters of a recording: messages accepted per stream, the most messages that waited for the writer
+    thread at once, and how many chunks were flushed to the OS."""
 
-    messages: dict[str, int] = field(default_factory=dict)
-    max_backlog: int = 0
-    flushes: int = 0
+    messages: dict[str, int]
+    max_backlog: int
+    flushes: int
 
 
 class _Channel:
@@ -117,10 +118,12 @@ class Recorder:
         self._closing = False
         self._closed = False
         self._error: BaseException | None = None
+        self._stamp_clock = clock == "stamp"
         self._primitive_index = 0
         self._outcome: str | None = None
-        self._last_stamp_ns: int | None = None
-        self.stats = RecorderStats(messages={name: 0 for name in CHANNEL_BY_STREAM})
+        self._last_stamp_ns = -(2**63)
+        self._max_backlog = 0
+        self._flushes = 0
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self._partial, "wb")
@@ -140,6 +143,11 @@ class Recorder:
         self._channel_ids: dict[str, int] = {}
         self._thread = threading.Thread(target=self._drain, name=f"nistbench-recorder-{run.run_id}", daemon=True)
         self._thread.start()
+
+    @property
+    def stats(self) -> RecorderStats:
+        return RecorderStats({name: c.sequence for name, c in self._channels.items()}, self._max_backlog,
+                             self._flushes)
 
     # --- context manager ---------------------------------------------------------------------------------
 
@@ -267,7 +275,7 @@ class Recorder:
         if self._error is not None:
             self._file.close()
             raise RecorderError(f"recording failed, partial file kept: {self._error}", path=self._partial)
-        end = self._last_stamp_ns
+        end = self._last_stamp_ns if self._last_stamp_ns > -(2**63) else None
         final = replace(self.run, outcome=self._outcome or "incomplete", end_time_ns=end)
         self._writer.add_metadata(RunInfo.metadata_name, final.to_metadata())
         self._writer.finish()
@@ -287,23 +295,24 @@ class Recorder:
              log_time_ns: int | None = None) -> None:
         if self._error is not None:
             raise RecorderError(f"the writer thread failed: {self._error}", path=self._partial)
-        t_ns = int(t_ns)
+        t_ns = int(t_ns)  # numpy integers would leak into the metadata's JSON
         channel = self._channels[stream]
         with self._lock:
             if self._closing:
                 raise RecorderError("the recorder is closed", path=self.path)
             if log_time_ns is None:
-                log_time_ns = t_ns if self._clock == "stamp" else self._wall_minus_mono + time.monotonic_ns()
-                log_time_ns = max(log_time_ns, channel.last_log_ns)  # the wall clock never steps back here
-            if t_ns < channel.last_stamp_ns:
-                raise RecorderError(f"{stream} time went backwards: {t_ns} ns after {channel.last_stamp_ns} ns")
-            if log_time_ns < channel.last_log_ns:
-                raise RecorderError(f"{stream} log time went backwards: {log_time_ns} < {channel.last_log_ns}")
+                if self._stamp_clock:
+                    log_time_ns = t_ns
+                else:  # monotonic wall clock: never steps back, even when NTP adjusts the system clock
+                    log_time_ns = max(self._wall_minus_mono + time.monotonic_ns(), channel.last_log_ns)
+            if t_ns < channel.last_stamp_ns or log_time_ns < channel.last_log_ns:
+                raise RecorderError(f"{stream} time went backwards: stamp {t_ns} ns after {channel.last_stamp_ns} "
+                                    f"ns, log time {log_time_ns} ns after {channel.last_log_ns} ns")
             channel.last_stamp_ns = t_ns
             channel.last_log_ns = log_time_ns
             sequence = channel.sequence
-            channel.sequence += 1
-            if self._last_stamp_ns is None or t_ns > self._last_stamp_ns:
+            channel.sequence = sequence + 1
+            if t_ns > self._last_stamp_ns:
                 self._last_stamp_ns = t_ns
             self._queue.append((stream, log_time_ns, t_ns, sequence, payload))
 
@@ -317,39 +326,42 @@ class Recorder:
         return channel_id
 
     def _drain(self) -> None:
-        queue, writer, stats = self._queue, self._writer, self.stats
-        ids = self._channel_ids
+        queue, writer = self._queue, self._writer
+        popleft, add_message, ids = queue.popleft, writer.add_message, self._channel_ids
         interval = self._flush_interval_ns
         last_flush_log: int | None = None
         last_flush_wall = time.monotonic_ns()
+
+        def flush() -> None:
+            nonlocal last_flush_wall
+            writer.flush()
+            self._flushes += 1
+            last_flush_wall = time.monotonic_ns()
+
         try:
             while True:
                 if not queue:
                     if self._closing:
                         return
                     if time.monotonic_ns() - last_flush_wall >= interval:
-                        writer.flush()
-                        stats.flushes += 1
-                        last_flush_wall = time.monotonic_ns()
+                        flush()
                     time.sleep(0.002)
                     continue
-                stats.max_backlog = max(stats.max_backlog, len(queue))
+                self._max_backlog = max(self._max_backlog, len(queue))
+                if last_flush_log is None:
+                    last_flush_log = queue[0][1]
                 while queue:
-                    stream, log_ns, stamp_ns, sequence, payload = queue.popleft()
-                    if not isinstance(payload, bytes):
-                        payload = payload()
-                    channel_id = ids.get(stream) or self._channel_id(stream)
-                    writer.add_message(channel_id, log_ns, payload, stamp_ns, sequence)
-                    stats.messages[stream] += 1
-                    if last_flush_log is None:
+                    stream, log_ns, stamp_ns, sequence, payload = popleft()
+                    if type(payload) is not bytes:
+                        payload = payload()  # deferred work (JPEG encoding) done here, off the caller's thread
+                    channel_id = ids.get(stream)
+                    if channel_id is None:
+                        channel_id = self._channel_id(stream)
+                    add_message(channel_id, log_ns, payload, stamp_ns, sequence)
+                    if log_ns - last_flush_log >= interval:  # at most one second of data per chunk
+                        flush()
                         last_flush_log = log_ns
-                    elif log_ns - last_flush_log >= interval:
-                        writer.flush()
-                        stats.flushes += 1
-                        last_flush_log, last_flush_wall = log_ns, time.monotonic_ns()
                 if time.monotonic_ns() - last_flush_wall >= interval:
-                    writer.flush()
-                    stats.flushes += 1
-                    last_flush_wall = time.monotonic_ns()
+                    flush()
         except BaseException as exc:  # surfaced to the caller on its next call and at close
             self._error = exc
