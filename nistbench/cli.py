@@ -54,6 +54,7 @@ def record(
     from nistbench.dataset import Dataset
     from nistbench.dataset.manifest import run_path
     from nistbench.progress import track
+    from nistbench.recording import partial_path
     from nistbench.sources.scripted import TASKS, record_scripted_run
 
     try:
@@ -66,7 +67,9 @@ def record(
             if path.exists() and not overwrite:
                 skipped += 1  # resumable: finished runs are kept
                 continue
-            record_scripted_run(path, run_id=run_id, task=task, seed=seed + k, overwrite=overwrite)
+            # an interrupted run (RUN.mcap.partial) is recorded again from its seed
+            stale = partial_path(path).exists()
+            record_scripted_run(path, run_id=run_id, task=task, seed=seed + k, overwrite=overwrite or stale)
             written += 1
         dataset = Dataset.open(out_dir)
     except NistbenchError as exc:

@@ -18,6 +18,10 @@ def export_parquet(dataset: Dataset, out: Path, *, images: bool = True, progress
     ``manifest.parquet``. Dict-valued columns (primitive params, camera matrices) become JSON text."""
     import json
 
+    from nistbench.errors import DatasetError
+
+    if out.exists() and not out.is_dir():
+        raise DatasetError("export target exists and is not a folder", path=out)
     parts: dict[str, list[pd.DataFrame]] = {s: [] for s in EXPORT_STREAMS}
     for run_id in track(dataset.run_ids, "exporting runs", total=len(dataset.run_ids), enabled=progress):
         run = dataset.read(run_id)

@@ -160,3 +160,30 @@ def test_recover_bit_flipped_keeps_other_chunks(make_run, tmp_path):
     lost = len(s["t"]) - len(run.wrench)
     assert 0 < lost < len(s["t"]) / 3  # one chunk (about a second of data) lost, the rest kept
     shutil.rmtree(tmp_path / "unused", ignore_errors=True)
+
+
+def test_too_short_file(tmp_path):
+    path = tmp_path / "magic.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n")
+    result = runner.invoke(app, ["info", str(path)])
+    assert result.exit_code == 2 and result.output.startswith("error:") and "Traceback" not in result.output
+    expect(path, errors.TruncatedError, "before its footer")
+
+
+def test_recover_when_the_first_chunk_is_damaged(make_run, tmp_path):
+    """The first chunk holds the channel records; losing it must not lose the messages of every other chunk."""
+    from mcap.reader import make_reader
+
+    from nistbench.recording.doctor import recover
+
+    path, s = make_run(n=1000)
+    with open(path, "rb") as f:
+        first = make_reader(f).get_summary().chunk_indexes[0]
+    data = bytearray(path.read_bytes())
+    data[first.chunk_start_offset + first.chunk_length - 20] ^= 0x04
+    for name, blob in (("complete.mcap", bytes(data)),  # summary section present
+                       ("cut.mcap", bytes(data[: len(data) * 3 // 4]))):  # no summary: a crashed recording
+        damaged = tmp_path / name
+        damaged.write_bytes(blob)
+        run = read_run(recover(damaged).target)
+        assert 0 < len(run.wrench) < len(s["t"]), name

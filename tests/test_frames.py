@@ -108,3 +108,8 @@ def test_expand_segments_leaves_uncovered_times_empty():
     seg = pd.DataFrame({"start_ns": [10, 20], "end_ns": [20, 30], "state": ["A", "B"]})
     out = expand_segments(seg, np.array([5, 10, 19, 20, 30, 31]))
     assert out.tolist() == [None, "A", "A", "B", "B", None]
+
+
+def test_expand_empty_segments():
+    empty = pd.DataFrame({"start_ns": [], "end_ns": [], "state": []})
+    assert expand_segments(empty, np.array([1, 2])).tolist() == [None, None]

@@ -82,6 +82,7 @@ def test_writes_partial_then_renames(tmp_path):
     lambda r: r.pose(T0 + 1, (0, 0), (0, 0, 0, 1)),
     lambda r: r.wrench(T0 - 1, (0, 0, 0), (0, 0, 0)),  # backwards
     lambda r: r.image(T0 + 1, np.zeros((8, 8), np.uint8)),
+    lambda r: r.image(T0 + 1, np.zeros((0, 8, 3), np.uint8)),
     lambda r: r.image(T0 + 1, b"not a jpeg"),
     lambda r: r.primitive(T0 + 1, "Dance"),  # not an action of the domain
     lambda r: r.truth(T0 + 1, "FLYING", {}),
@@ -103,19 +104,24 @@ def test_closed_recorder_refuses(tmp_path):
         rec.pose(T0 + 10, (0, 0, 0), (0, 0, 0, 1))
 
 
-def test_exception_in_loop_keeps_data_with_incomplete_outcome(tmp_path):
+def test_exception_in_loop_leaves_a_readable_partial_file(tmp_path):
+    """An interrupted run is finished (readable) but keeps its .partial name: never mistaken for a full run."""
     path = tmp_path / "e.mcap"
     with pytest.raises(KeyError):
         with _minimal(path) as rec:
-            rec.set_outcome("success")
             raise KeyError("controller crashed")
-    run = read_run(path)
-    assert run.info.outcome == "success"  # what the caller said before the crash
-    path2 = tmp_path / "f.mcap"
-    with pytest.raises(KeyError):
-        with _minimal(path2):
-            raise KeyError("controller crashed")
-    assert read_run(path2).info.outcome == "incomplete"
+    assert not path.exists() and partial_path(path).exists()
+    run = read_run(partial_path(path))
+    assert run.info.outcome == "incomplete" and len(run.wrench) == 1
+
+
+def test_write_serialized_accepts_any_bytes_like(tmp_path):
+    from nistbench.recording import cdr
+
+    path = tmp_path / "b.mcap"
+    with _minimal(path) as rec:
+        rec.write_serialized("wrench", T0 + 1, bytearray(cdr.encode_stamped(T0 + 1, "ft_sensor", (1, 2, 3, 0, 0, 0))))
+    assert read_run(path).wrench["fz_n"].tolist() == [0, 3]
 
 
 def test_thread_safe_concurrent_streams(tmp_path):

@@ -115,7 +115,7 @@ def run_frames(run: Run, *, labels: pd.DataFrame | None = None) -> pd.DataFrame:
         predicates = run.domain.predicate_names if run.domain is not None else \
             [c for c in truth.columns if truth[c].dtype == bool]
         for name in predicates:
-            col = truth[name].to_numpy(bool)[np.maximum(idx, 0)]
+            col = truth[name].fillna(False).to_numpy(bool)[np.maximum(idx, 0)]
             table[f"truth:{name}"] = pd.array(np.where(valid, col, False), dtype="boolean")
             table.loc[~valid, f"truth:{name}"] = pd.NA
     if labels is not None:
@@ -126,6 +126,8 @@ def run_frames(run: Run, *, labels: pd.DataFrame | None = None) -> pd.DataFrame:
 def expand_segments(segments: pd.DataFrame, t_ns: np.ndarray) -> np.ndarray:
     """Per-time state of segments [start_ns, end_ns) (the last segment includes its end); None where uncovered."""
     seg = segments.sort_values("start_ns")
+    if seg.empty:
+        return np.full(len(t_ns), None, dtype=object)
     starts, ends = seg["start_ns"].to_numpy(np.int64), seg["end_ns"].to_numpy(np.int64)
     i = np.searchsorted(starts, t_ns, side="right") - 1
     inside = (i >= 0) & ((t_ns < ends[np.maximum(i, 0)]) | ((i == len(seg) - 1) & (t_ns == ends[-1])))

@@ -69,6 +69,25 @@ class Recovery:
     problems: list[Problem]
 
 
+def _restore_lost_channels(scan: Scan) -> None:
+    """nistbench registers every v1 channel up front, in format order (ids 1..7, schemas likewise): when a
+    damaged first chunk took the channel records with it, rebuild them from the format, so the messages of the
+    intact chunks are kept."""
+    from mcap.records import Channel, Schema
+
+    from nistbench.recording.schema import CHANNELS, MESSAGE_ENCODING, SCHEMA_ENCODING, message_definition
+
+    if scan.header is None or not scan.header.library.startswith("nistbench"):
+        return
+    for channel_id, spec in enumerate(CHANNELS, start=1):
+        if channel_id in scan.channels or channel_id not in scan.messages:
+            continue
+        scan.schemas.setdefault(channel_id, Schema(id=channel_id, name=spec.schema, encoding=SCHEMA_ENCODING,
+                                                   data=message_definition(spec.schema).encode()))
+        scan.channels[channel_id] = Channel(id=channel_id, topic=spec.topic, message_encoding=MESSAGE_ENCODING,
+                                            schema_id=channel_id, metadata={"offered_qos_profiles": spec.qos})
+
+
 def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool = False) -> Recovery:
     """Write the intact part of ``path`` as a complete MCAP file at ``out`` (default: see
     :func:`default_recovered_path`). Messages are rewritten in log-time order per channel, as recorded."""
@@ -81,6 +100,9 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
         raise RecordingError("file exists; pass --overwrite to replace it", path=target)
     if scan.header is None:
         raise RecordingError("nothing to recover: the file has no MCAP header", path=path)
+    if target.is_dir() or not target.parent.is_dir():
+        raise RecordingError("--out must be a file in an existing folder", path=target)
+    _restore_lost_channels(scan)
 
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     counts: dict[str, int] = {}

@@ -95,7 +95,10 @@ class Run:
         import cv2
 
         row = self.images.iloc[index]
-        array = cv2.imdecode(np.frombuffer(row["data"], dtype=np.uint8), cv2.IMREAD_COLOR)
+        try:
+            array = cv2.imdecode(np.frombuffer(row["data"], dtype=np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error:  # empty data
+            array = None
         if array is None:
             raise ImageDecodeError(f"image {index} of {CHANNEL_BY_STREAM['image'].topic} "
                                    f"(t={row['t_ns']} ns) does not decode as {row['format']}", path=self.path)
@@ -212,7 +215,7 @@ def _table(scan: Scan, sink: _Strict, stream: str, messages: list) -> pd.DataFra
         # one bool column per predicate and one float column per measure, in the order written
         predicates = pd.DataFrame.from_records(list(df.pop("predicates")), index=df.index)
         measures = pd.DataFrame.from_records(list(df.pop("measures")), index=df.index)
-        df = pd.concat([df, predicates.astype(bool), measures.astype(float)], axis=1)
+        df = pd.concat([df, predicates.astype("boolean"), measures.astype(float)], axis=1)  # missing: <NA>
     return df
 
 

@@ -109,7 +109,13 @@ def scan_file(path: str | Path, *, tolerant: bool = False) -> Scan:
                     sink.report(CorruptError, "data section CRC does not match: a record outside the chunks "
                                               "(metadata, schema, channel) is damaged")
             elif data_end_seen:
-                pass  # summary section: repeats of schemas/channels and indexes, not needed for a linear read
+                # summary section: its repeated schemas and channels stand in for ones lost with a damaged chunk
+                if opcode == Opcode.SCHEMA:
+                    schema = Schema.read(_stream(body))
+                    scan.schemas.setdefault(schema.id, schema)
+                elif opcode == Opcode.CHANNEL:
+                    channel = Channel.read(_stream(body))
+                    scan.channels.setdefault(channel.id, channel)
             elif opcode == Opcode.HEADER:
                 scan.header = Header.read(_stream(body))
             elif opcode == Opcode.SCHEMA:

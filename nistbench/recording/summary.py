@@ -54,6 +54,8 @@ def content_key(path: Path) -> str:
     Files written without a data-section CRC (other tools) fall back to hashing the file.
     """
     size = path.stat().st_size
+    if size < 2 * len(MAGIC) + _FOOTER_LEN + _DATA_END_LEN:
+        raise TruncatedError("too short to be a complete MCAP file", path=path)
     with open(path, "rb") as f:
         f.seek(size - len(MAGIC) - _FOOTER_LEN)
         tail = f.read()
@@ -61,6 +63,8 @@ def content_key(path: Path) -> str:
             raise TruncatedError("no footer: the file is incomplete", path=path)
         summary_start, _, summary_crc = struct.unpack_from("<QQI", tail, 9)
         data_end_at = (summary_start or size - len(MAGIC) - _FOOTER_LEN) - _DATA_END_LEN
+        if not len(MAGIC) <= data_end_at < size:
+            raise TruncatedError("footer points outside the file", path=path)
         f.seek(data_end_at)
         data_end = f.read(_DATA_END_LEN)
     data_crc = struct.unpack_from("<I", data_end, 9)[0] if data_end[:1] == b"\x0f" else 0

@@ -31,6 +31,7 @@ from nistbench.recording.schema import (
     BOARD_FRAME,
     CAMERA_FRAME,
     CHANNEL_BY_STREAM,
+    CHANNELS,
     MESSAGE_ENCODING,
     PROFILE,
     SCHEMA_ENCODING,
@@ -79,7 +80,9 @@ class Recorder:
     robot); ``clock="stamp"`` sets it to the sample's own time (simulation, replay), which keeps files
     reproducible. Every sample time ``t_ns`` is the source time in ns since the Unix epoch; it becomes the
     header stamp. All sample methods are thread-safe, refuse NaN/inf and times going backwards within a
-    stream, and raise :class:`RecorderError` if the writer thread has failed.
+    stream (:class:`RecorderError`; a truth sample that does not fit the domain: :class:`DomainError`), and
+    raise :class:`RecorderError` if the writer thread has failed. An exception inside ``with Recorder(...)``
+    leaves a finished file at ``RUN.mcap.partial``: readable, but never mistaken for a completed run.
     """
 
     def __init__(
@@ -140,7 +143,9 @@ class Recorder:
             self._writer.add_attachment(now, now, "source_config.json", "application/json",
                                         json.dumps(source_config, indent=2, sort_keys=True).encode())
         self._file.flush()
-        self._channel_ids: dict[str, int] = {}
+        # Every channel is registered up front, in format order, so channel ids are the same in every file and
+        # recovery can rebuild a channel record that was lost with a damaged chunk.
+        self._channel_ids = {spec.stream: self._register(spec) for spec in CHANNELS}
         self._thread = threading.Thread(target=self._drain, name=f"nistbench-recorder-{run.run_id}", daemon=True)
         self._thread.start()
 
@@ -155,7 +160,9 @@ class Recorder:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self.close()
+        # An exception in the recording loop: the file is finished (readable, outcome as set or "incomplete")
+        # but keeps its .partial name, so a dataset never mistakes an interrupted run for a finished one.
+        self.close(keep_partial=exc_type is not None)
 
     # --- samples -----------------------------------------------------------------------------------------
 
@@ -195,7 +202,7 @@ class Recorder:
             self._put("image", t_ns, cdr.encode_compressed_image(t_ns, frame_id, "jpeg", data))
             return
         array = np.asarray(image)
-        if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
+        if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3 or array.size == 0:
             raise RecorderError(f"image must be an (H, W, 3) uint8 RGB array, got {array.dtype} {array.shape}")
         array = array.copy()  # the caller may reuse its buffer
         quality = self._jpeg_quality
@@ -252,7 +259,7 @@ class Recorder:
         """Write an already CDR-serialized message of ``stream`` (e.g. replayed from a ROS 2 bag)."""
         if stream not in self._channels:
             raise RecorderError(f"unknown stream {stream!r}; streams are {', '.join(self._channels)}")
-        self._put(stream, t_ns, data, log_time_ns)
+        self._put(stream, t_ns, bytes(data), log_time_ns)
 
     # --- outcome and closing -----------------------------------------------------------------------------
 
@@ -262,16 +269,16 @@ class Recorder:
             raise RecorderError(f"outcome must be one of {OUTCOMES}, got {outcome!r}")
         self._outcome = outcome
 
-    def close(self, outcome: str | None = None) -> Path:
-        """Finish the file (summary, indexes, final ``run`` metadata) and move it to its final name."""
+    def close(self, outcome: str | None = None, *, keep_partial: bool = False) -> Path:
+        """Finish the file (summary, indexes, final ``run`` metadata) and move it to its final name, or leave it
+        at ``RUN.mcap.partial`` with ``keep_partial``. Returns where the file is."""
         if outcome is not None:
             self.set_outcome(outcome)
         if self._closed:
-            return self.path
+            return self._final
         with self._lock:
             self._closing = True
         self._thread.join()
-        self._closed = True
         if self._error is not None:
             self._file.close()
             raise RecorderError(f"recording failed, partial file kept: {self._error}", path=self._partial)
@@ -282,8 +289,11 @@ class Recorder:
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
-        os.replace(self._partial, self.path)
-        return self.path
+        self._final = self._partial if keep_partial else self.path
+        if not keep_partial:
+            os.replace(self._partial, self.path)
+        self._closed = True
+        return self._final
 
     # --- internals ---------------------------------------------------------------------------------------
 
@@ -316,14 +326,11 @@ class Recorder:
                 self._last_stamp_ns = t_ns
             self._queue.append((stream, log_time_ns, t_ns, sequence, payload))
 
-    def _channel_id(self, stream: str) -> int:
-        spec = CHANNEL_BY_STREAM[stream]
+    def _register(self, spec) -> int:
         schema_id = self._writer.register_schema(spec.schema, SCHEMA_ENCODING,
                                                  message_definition(spec.schema).encode())
-        channel_id = self._writer.register_channel(spec.topic, MESSAGE_ENCODING, schema_id,
-                                                   {"offered_qos_profiles": spec.qos})
-        self._channel_ids[stream] = channel_id
-        return channel_id
+        return self._writer.register_channel(spec.topic, MESSAGE_ENCODING, schema_id,
+                                             {"offered_qos_profiles": spec.qos})
 
     def _drain(self) -> None:
         queue, writer = self._queue, self._writer
@@ -340,8 +347,9 @@ class Recorder:
 
         try:
             while True:
+                closing = self._closing  # read before looking at the queue: a sample put before close() is kept
                 if not queue:
-                    if self._closing:
+                    if closing:
                         return
                     if time.monotonic_ns() - last_flush_wall >= interval:
                         flush()
@@ -354,10 +362,7 @@ class Recorder:
                     stream, log_ns, stamp_ns, sequence, payload = popleft()
                     if type(payload) is not bytes:
                         payload = payload()  # deferred work (JPEG encoding) done here, off the caller's thread
-                    channel_id = ids.get(stream)
-                    if channel_id is None:
-                        channel_id = self._channel_id(stream)
-                    add_message(channel_id, log_ns, payload, stamp_ns, sequence)
+                    add_message(ids[stream], log_ns, payload, stamp_ns, sequence)
                     if log_ns - last_flush_log >= interval:  # at most one second of data per chunk
                         flush()
                         last_flush_log = log_ns
