@@ -108,7 +108,7 @@ def test_exception_in_loop_leaves_a_readable_partial_file(tmp_path):
     """An interrupted run is finished (readable) but keeps its .partial name: never mistaken for a full run."""
     path = tmp_path / "e.mcap"
     with pytest.raises(KeyError):
-        with _minimal(path) as rec:
+        with _minimal(path):
             raise KeyError("controller crashed")
     assert not path.exists() and partial_path(path).exists()
     run = read_run(partial_path(path))
