@@ -149,3 +149,12 @@ def test_thread_safe_concurrent_streams(tmp_path):
     for table, column in ((run.pose, "x_m"), (run.twist, "vx_mps"), (run.wrench, "fx_n")):
         assert len(table) == n + 1
         np.testing.assert_array_equal(table[column].to_numpy()[1:], np.arange(n))
+
+
+def test_stamp_clock_files_are_reproducible(tmp_path):
+    """clock="stamp": no wall time reaches the file and chunks follow the data, so the bytes repeat exactly."""
+    from nistbench.sources.scripted import record_scripted_run
+
+    a = record_scripted_run(tmp_path / "a" / "r.mcap", run_id="r", seed=5).read_bytes()
+    b = record_scripted_run(tmp_path / "b" / "r.mcap", run_id="r", seed=5).read_bytes()
+    assert a == b

@@ -60,10 +60,9 @@ class RecorderStats:
 
 
 class _Channel:
-    __slots__ = ("stream", "last_log_ns", "last_stamp_ns", "sequence")
+    __slots__ = ("last_log_ns", "last_stamp_ns", "sequence")
 
-    def __init__(self, stream: str) -> None:
-        self.stream = stream
+    def __init__(self) -> None:
         self.last_log_ns = -(2**63)
         self.last_stamp_ns = -(2**63)
         self.sequence = 0
@@ -111,17 +110,16 @@ class Recorder:
         self.run = run
         self.task = task
         self.domain = domain
-        self._clock = clock
+        self._stamp_clock = clock == "stamp"
         self._wall_minus_mono = time.time_ns() - time.monotonic_ns()
         self._jpeg_quality = int(jpeg_quality)
         self._flush_interval_ns = int(flush_interval_s * 1e9)
-        self._channels = {name: _Channel(name) for name in CHANNEL_BY_STREAM}
+        self._channels = {name: _Channel() for name in CHANNEL_BY_STREAM}
         self._lock = threading.Lock()
         self._queue: collections.deque = collections.deque()
         self._closing = False
         self._closed = False
         self._error: BaseException | None = None
-        self._stamp_clock = clock == "stamp"
         self._primitive_index = 0
         self._outcome: str | None = None
         self._last_stamp_ns = -(2**63)
@@ -136,7 +134,7 @@ class Recorder:
         self._writer.add_metadata(RunInfo.metadata_name, run.to_metadata())
         if task is not None:
             self._writer.add_metadata(TaskInfo.metadata_name, task.to_metadata())
-        now = time.time_ns()
+        now = run.start_time_ns if self._stamp_clock else time.time_ns()  # stamp clock: no wall time in the file
         if domain is not None:
             self._writer.add_attachment(now, now, "domain.yaml", "application/yaml", domain.source_text.encode())
         if source_config is not None:
@@ -336,37 +334,34 @@ class Recorder:
         queue, writer = self._queue, self._writer
         popleft, add_message, ids = queue.popleft, writer.add_message, self._channel_ids
         interval = self._flush_interval_ns
+        # With the stamp clock, chunk boundaries depend on the data alone (one chunk per second of data), so a
+        # simulated run's file is the same bytes every time; with the receive clock, also flush every wall second.
+        wall_flush = not self._stamp_clock
         last_flush_log: int | None = None
         last_flush_wall = time.monotonic_ns()
-
-        def flush() -> None:
-            nonlocal last_flush_wall
-            writer.flush()
-            self._flushes += 1
-            last_flush_wall = time.monotonic_ns()
-
         try:
             while True:
                 closing = self._closing  # read before looking at the queue: a sample put before close() is kept
-                if not queue:
-                    if closing:
-                        return
-                    if time.monotonic_ns() - last_flush_wall >= interval:
-                        flush()
+                if queue:
+                    self._max_backlog = max(self._max_backlog, len(queue))
+                    if last_flush_log is None:
+                        last_flush_log = queue[0][1]
+                    while queue:
+                        stream, log_ns, stamp_ns, sequence, payload = popleft()
+                        if type(payload) is not bytes:
+                            payload = payload()  # deferred work (JPEG encoding), off the caller's thread
+                        add_message(ids[stream], log_ns, payload, stamp_ns, sequence)
+                        if log_ns - last_flush_log >= interval:  # at most one second of data per chunk
+                            writer.flush()
+                            self._flushes += 1
+                            last_flush_log, last_flush_wall = log_ns, time.monotonic_ns()
+                elif closing:
+                    return
+                else:
                     time.sleep(0.002)
-                    continue
-                self._max_backlog = max(self._max_backlog, len(queue))
-                if last_flush_log is None:
-                    last_flush_log = queue[0][1]
-                while queue:
-                    stream, log_ns, stamp_ns, sequence, payload = popleft()
-                    if type(payload) is not bytes:
-                        payload = payload()  # deferred work (JPEG encoding) done here, off the caller's thread
-                    add_message(ids[stream], log_ns, payload, stamp_ns, sequence)
-                    if log_ns - last_flush_log >= interval:  # at most one second of data per chunk
-                        flush()
-                        last_flush_log = log_ns
-                if time.monotonic_ns() - last_flush_wall >= interval:
-                    flush()
+                if wall_flush and time.monotonic_ns() - last_flush_wall >= interval:
+                    writer.flush()
+                    self._flushes += 1
+                    last_flush_wall = time.monotonic_ns()
         except BaseException as exc:  # surfaced to the caller on its next call and at close
             self._error = exc
