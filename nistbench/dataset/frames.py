@@ -46,9 +46,14 @@ def signal_names() -> list[str]:
     return [c for cols in SIGNALS.values() for c in cols] + list(DERIVED)
 
 
+def _latest(sample_t: pd.Series | np.ndarray, frame_t: np.ndarray) -> np.ndarray:
+    """Index of the last sample at or before each frame time; -1 where there is none (no look-ahead)."""
+    return np.searchsorted(np.asarray(sample_t, dtype=np.int64), frame_t, side="right") - 1
+
+
 def _interval_stats(sample_t: np.ndarray, values: np.ndarray, frame_t: np.ndarray) -> dict[str, np.ndarray]:
     """Latest value and mean/min/max over each frame's interval; ``values`` is (N, K), result rows per frame."""
-    end = np.searchsorted(sample_t, frame_t, side="right")  # samples [0, end) are at or before the frame
+    end = _latest(sample_t, frame_t) + 1  # samples [0, end) are at or before the frame
     start = np.concatenate([[0], end[:-1]])
     count = end - start
     n_frames, k = len(frame_t), values.shape[1]
@@ -87,7 +92,7 @@ def run_frames(run: Run, *, labels: pd.DataFrame | None = None) -> pd.DataFrame:
         "t_s": (frame_t - run.start_ns) / 1e9,
     }
     prim = run.primitive
-    k = np.searchsorted(prim["t_ns"].to_numpy(np.int64), frame_t, side="right") - 1
+    k = _latest(prim["t_ns"], frame_t)
     out["action"] = np.where(k >= 0, prim["name"].to_numpy(object)[np.maximum(k, 0)], None)
     out["primitive_index"] = np.where(k >= 0, prim["index"].to_numpy(np.int64)[np.maximum(k, 0)], -1)
 
@@ -109,15 +114,15 @@ def run_frames(run: Run, *, labels: pd.DataFrame | None = None) -> pd.DataFrame:
     table = pd.DataFrame(out)
     truth = run.truth
     if truth is not None and len(truth):
-        idx = np.searchsorted(truth["t_ns"].to_numpy(np.int64), frame_t, side="right") - 1
-        valid = idx >= 0
-        table["truth_state"] = np.where(valid, truth["state"].to_numpy(object)[np.maximum(idx, 0)], None)
+        idx = _latest(truth["t_ns"], frame_t)
+        before_truth = idx < 0  # frames before the first truth message have none
+        table["truth_state"] = np.where(before_truth, None, truth["state"].to_numpy(object)[np.maximum(idx, 0)])
         predicates = run.domain.predicate_names if run.domain is not None else \
-            [c for c in truth.columns if truth[c].dtype == bool]
+            [c for c in truth.columns if isinstance(truth[c].dtype, pd.BooleanDtype)]
         for name in predicates:
-            col = truth[name].fillna(False).to_numpy(bool)[np.maximum(idx, 0)]
-            table[f"truth:{name}"] = pd.array(np.where(valid, col, False), dtype="boolean")
-            table.loc[~valid, f"truth:{name}"] = pd.NA
+            values = truth[name].to_numpy(dtype=object, na_value=pd.NA)[np.maximum(idx, 0)]
+            values[before_truth] = pd.NA
+            table[f"truth:{name}"] = pd.array(values, dtype="boolean")
     if labels is not None:
         table["label"] = expand_segments(labels, frame_t)
     return table
@@ -170,9 +175,10 @@ def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] 
     cache_path = dataset.cache_dir() / f"frames-{key}.parquet"
     if cache and cache_path.exists():
         return pd.read_parquet(cache_path)
-    paths = [str(dataset.path(r)) for r in dataset.run_ids]
-    run_caches = [str(dataset.cache_dir() / "runs" / f"{run_id}-{content}-v{FRAMES_VERSION}.parquet") if cache
-                  else None for run_id, content in zip(dataset.run_ids, dataset.manifest["content_key"])]
+    paths = [str(dataset.root / rel) for rel in dataset.manifest["path"]]
+    runs_dir = cache_path.parent / "runs"
+    run_caches = [str(runs_dir / f"{run_id}-{content}-v{FRAMES_VERSION}.parquet") if cache else None
+                  for run_id, content in zip(dataset.run_ids, dataset.manifest["content_key"])]
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             parts = list(track(pool.map(_one, paths, run_caches), "frames table", total=len(paths),
@@ -180,8 +186,8 @@ def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] 
     else:
         parts = list(track(map(_one, paths, run_caches), "frames table", total=len(paths), enabled=progress))
     if labels is not None:
-        parts = [p.assign(label=expand_segments(labels[p["run_id"].iloc[0]], p["t_ns"].to_numpy())
-                          if p["run_id"].iloc[0] in labels else None) for p in parts]
+        parts = [p.assign(label=expand_segments(labels[run_id], p["t_ns"].to_numpy()) if run_id in labels else None)
+                 for run_id, p in zip(dataset.run_ids, parts)]
     table = pd.concat(parts, ignore_index=True)
     table["run_id"] = table["run_id"].astype("category")
     table["task"] = table["task"].astype("category")

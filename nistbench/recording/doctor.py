@@ -18,7 +18,7 @@ from mcap.writer import CompressionType, Writer
 from nistbench import __version__
 from nistbench.errors import ImageDecodeError, RecordingError
 from nistbench.recording.reader import Run, decode
-from nistbench.recording.scan import Problem, Scan, _Tolerant, scan_file
+from nistbench.recording.scan import Problem, Scan, Tolerant, scan_file
 from nistbench.recording.schema import PROFILE
 from nistbench.recording.writer import PARTIAL_SUFFIX
 
@@ -38,7 +38,7 @@ class Report:
 def check(path: str | Path) -> Report:
     """Every problem of ``path``. Raises only when the file is missing or not MCAP at all."""
     scan = scan_file(path, tolerant=True)
-    sink = _Tolerant(scan)
+    sink = Tolerant(scan)
     run = decode(scan, sink)
     if "image" in run.streams:
         for index in range(len(run.images)):

@@ -18,7 +18,7 @@ import pandas as pd
 from nistbench.errors import CorruptError, FormatError, ImageDecodeError, StreamError
 from nistbench.recording.cdr import DECODERS
 from nistbench.recording.metadata import RunInfo, TaskInfo
-from nistbench.recording.scan import Scan, _Strict, scan_file
+from nistbench.recording.scan import Scan, Strict, scan_file
 from nistbench.recording.schema import (
     CHANNEL_BY_STREAM,
     CHANNEL_BY_TOPIC,
@@ -111,10 +111,10 @@ def read_run(path: str | Path, *, streams: tuple[str, ...] | None = None) -> Run
     Raises a :class:`~nistbench.errors.RecordingError` subclass naming the file and the problem.
     """
     scan = scan_file(path)
-    return decode(scan, _Strict(scan), streams=streams)
+    return decode(scan, Strict(scan), streams=streams)
 
 
-def decode(scan: Scan, sink: _Strict, *, streams: tuple[str, ...] | None = None) -> Run:
+def decode(scan: Scan, sink: Strict, *, streams: tuple[str, ...] | None = None) -> Run:
     """Turn a scan into a Run, reporting format and content problems to ``sink``."""
     path = scan.path
     if not scan.complete:
@@ -157,7 +157,7 @@ def decode(scan: Scan, sink: _Strict, *, streams: tuple[str, ...] | None = None)
     return Run(path, info, task, tables, attachments, extra)
 
 
-def _metadata(scan: Scan, sink: _Strict) -> tuple[RunInfo | None, TaskInfo | None]:
+def _metadata(scan: Scan, sink: Strict) -> tuple[RunInfo | None, TaskInfo | None]:
     records: dict[str, dict[str, str]] = {}
     for m in scan.metadata:
         records[m.name] = m.metadata  # the last record of a name wins (``run`` is rewritten on close)
@@ -179,7 +179,7 @@ def _metadata(scan: Scan, sink: _Strict) -> tuple[RunInfo | None, TaskInfo | Non
     return info, task
 
 
-def _table(scan: Scan, sink: _Strict, stream: str, messages: list) -> pd.DataFrame:
+def _table(scan: Scan, sink: Strict, stream: str, messages: list) -> pd.DataFrame:
     spec = CHANNEL_BY_STREAM[stream]
     codec = DECODERS[spec.schema]
     rows = []

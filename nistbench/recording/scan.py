@@ -49,7 +49,7 @@ class Scan:
     problems: list[Problem] = field(default_factory=list)
 
 
-class _Strict:
+class Strict:
     """Raises the first problem."""
 
     def __init__(self, scan: Scan) -> None:
@@ -59,7 +59,7 @@ class _Strict:
         raise error(message, path=self.scan.path)
 
 
-class _Tolerant(_Strict):
+class Tolerant(Strict):
     def report(self, error: type[RecordingError], message: str) -> None:
         self.scan.problems.append(Problem(error, message))
 
@@ -77,7 +77,7 @@ def scan_file(path: str | Path, *, tolerant: bool = False) -> Scan:
         raise NotMcapError("is a folder, not an MCAP file", path=path)
     data = path.read_bytes()
     scan = Scan(path)
-    sink = _Tolerant(scan) if tolerant else _Strict(scan)
+    sink = Tolerant(scan) if tolerant else Strict(scan)
     if data[:8] != MAGIC:
         raise NotMcapError("not an MCAP file (no MCAP magic at the start)", path=path)
     size, pos = len(data), 8
@@ -145,7 +145,7 @@ def scan_file(path: str | Path, *, tolerant: bool = False) -> Scan:
         pos = next_pos
 
 
-def _read_chunk(scan: Scan, sink: _Strict, chunk: Chunk, pos: int) -> None:
+def _read_chunk(scan: Scan, sink: Strict, chunk: Chunk, pos: int) -> None:
     scan.chunks += 1
     span = f"chunk at byte {pos} (log time {chunk.message_start_time}..{chunk.message_end_time} ns)"
     try:
