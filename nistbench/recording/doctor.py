@@ -10,25 +10,25 @@ from __future__ import annotations
 
 import os
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.writer import CompressionType, Writer
-
-from nistbench import __version__
 from nistbench.errors import ImageDecodeError, RecordingError
 from nistbench.recording.reader import Run, decode
 from nistbench.recording.scan import Problem, Scan, Tolerant, scan_file
 from nistbench.recording.schema import PROFILE
-from nistbench.recording.writer import PARTIAL_SUFFIX
+from nistbench.recording.writer import PARTIAL_SUFFIX, start_writer
 
 
 @dataclass
 class Report:
     path: Path
     scan: Scan
-    run: Run | None
-    problems: list[Problem] = field(default_factory=list)
+    run: Run
+
+    @property
+    def problems(self) -> list[Problem]:
+        return self.scan.problems
 
     @property
     def ok(self) -> bool:
@@ -46,7 +46,7 @@ def check(path: str | Path) -> Report:
                 run.image(index)
             except ImageDecodeError as exc:
                 scan.problems.append(Problem(ImageDecodeError, exc.message))
-    return Report(Path(path), scan, run, scan.problems)
+    return Report(Path(path), scan, run)
 
 
 def default_recovered_path(path: Path) -> Path:
@@ -108,11 +108,12 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
     counts: dict[str, int] = {}
     try:
         with os.fdopen(fd, "wb") as f:
-            writer = Writer(f, compression=CompressionType.ZSTD, enable_crcs=True, enable_data_crcs=True)
-            writer.start(profile=scan.header.profile or PROFILE, library=f"nistbench {__version__} (recovered)")
-            schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in scan.schemas.items()}
+            writer = start_writer(f, profile=scan.header.profile or PROFILE, note=" (recovered)")
+            # in id order, so a recovered nistbench file keeps channel ids 1..7 (see _restore_lost_channels)
+            schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data)
+                          for sid, s in sorted(scan.schemas.items())}
             channel_ids = {}
-            for cid, c in scan.channels.items():
+            for cid, c in sorted(scan.channels.items()):
                 if c.schema_id != 0 and c.schema_id not in schema_ids:
                     continue  # its schema was lost: the channel cannot be decoded
                 channel_ids[cid] = writer.register_channel(c.topic, c.message_encoding,

@@ -43,6 +43,15 @@ PARTIAL_SUFFIX = ".partial"
 Clock = Literal["receive", "stamp"]
 
 
+def start_writer(stream, *, chunk_size: int = 1 << 20, profile: str = PROFILE, note: str = "") -> Writer:
+    """An mcap Writer with the options of format v1 (zstd chunks, chunk and data-section CRCs, every index and
+    the summary), started with the ``ros2`` profile."""
+    writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_crcs=True,
+                    enable_data_crcs=True)
+    writer.start(profile=profile, library=f"nistbench {__version__}{note}")
+    return writer
+
+
 def partial_path(path: str | Path) -> Path:
     """Where a recording lives while it is being written."""
     path = Path(path)
@@ -128,9 +137,7 @@ class Recorder:
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self._partial, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
-                              enable_crcs=True, enable_data_crcs=True)
-        self._writer.start(profile=PROFILE, library=f"nistbench {__version__}")
+        self._writer = start_writer(self._file, chunk_size=chunk_size)
         self._writer.add_metadata(RunInfo.metadata_name, run.to_metadata())
         if task is not None:
             self._writer.add_metadata(TaskInfo.metadata_name, task.to_metadata())
