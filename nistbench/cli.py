@@ -52,25 +52,10 @@ def record(
 ) -> None:
     """Record runs into a dataset (scripted stand-in source; the MuJoCo simulator replaces it)."""
     from nistbench.dataset import Dataset
-    from nistbench.dataset.manifest import run_path
-    from nistbench.progress import track
-    from nistbench.recording import partial_path
-    from nistbench.sources.scripted import TASKS, record_scripted_run
+    from nistbench.sources.scripted import record_dataset
 
     try:
-        tasks = list(TASKS)
-        written = skipped = 0
-        for k in track(range(runs), f"recording {source.value} runs", total=runs):
-            task = tasks[k % len(tasks)]
-            run_id = f"{task}-{seed + k:04d}"
-            path = run_path(out_dir, run_id)
-            if path.exists() and not overwrite:
-                skipped += 1  # resumable: finished runs are kept
-                continue
-            # an interrupted run (RUN.mcap.partial) is recorded again from its seed
-            stale = partial_path(path).exists()
-            record_scripted_run(path, run_id=run_id, task=task, seed=seed + k, overwrite=overwrite or stale)
-            written += 1
+        written, skipped = record_dataset(out_dir, runs=runs, seed=seed, overwrite=overwrite, progress=True)
         dataset = Dataset.open(out_dir)
     except NistbenchError as exc:
         _fail(exc)

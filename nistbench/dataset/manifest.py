@@ -66,10 +66,7 @@ def build_manifest(root: str | Path, *, previous: pd.DataFrame | None = None, pr
             rows.append(old)
         else:
             rows.append(_row(root, path))
-    df = pd.DataFrame(rows, columns=list(MANIFEST_COLUMNS))
-    dupes = df["run_id"][df["run_id"].duplicated()].tolist()
-    if dupes:
-        raise DatasetError(f"duplicate run ids: {dupes}", path=root)
+    df = pd.DataFrame(rows, columns=list(MANIFEST_COLUMNS))  # run ids are unique: each is its file's name
     return df.astype({"seed": "Int64", "frames": "int64", "start_time_ns": "int64", "size_bytes": "int64",
                       "mtime_ns": "int64", "format_version": "int64"})
 

@@ -169,3 +169,29 @@ def _render(cv2, px: int, p: np.ndarray, hole: np.ndarray, state: str, rng) -> n
     cv2.circle(image, (px // 2, px // 2 + int(p[2] * scale * 0.5)), radius, colour, -1)
     noise = rng.normal(0, 4, image.shape)
     return np.clip(image + noise, 0, 255).astype(np.uint8)
+
+
+def record_dataset(out_dir: str | Path, *, runs: int, seed: int = 0, overwrite: bool = False,
+                   progress: bool = False) -> tuple[int, int]:
+    """Record ``runs`` scripted runs into the dataset folder ``out_dir``, tasks in turn, run k with seed + k.
+
+    Resumable: a finished run (``RUN.mcap``) is kept unless ``overwrite``; an interrupted one
+    (``RUN.mcap.partial``) is recorded again from its seed. Returns (written, kept).
+    """
+    from nistbench.dataset.manifest import run_path
+    from nistbench.progress import track
+    from nistbench.recording import partial_path
+
+    tasks = list(TASKS)
+    written = kept = 0
+    for k in track(range(runs), "recording scripted runs", total=runs, enabled=progress):
+        task = tasks[k % len(tasks)]
+        run_id = f"{task}-{seed + k:04d}"
+        path = run_path(out_dir, run_id)
+        if path.exists() and not overwrite:
+            kept += 1
+            continue
+        stale = partial_path(path).exists()
+        record_scripted_run(path, run_id=run_id, task=task, seed=seed + k, overwrite=overwrite or stale)
+        written += 1
+    return written, kept
