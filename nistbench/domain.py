@@ -177,8 +177,9 @@ def parse_domain(text: str, *, label: str = "<domain>") -> Domain:
         raise loc.error(top["predicates"][1], "predicates: none declared")
     pred_names = [p.name for p in predicates]
 
-    actions = list(loc.mapping(top["actions"][1], "actions"))
-    for aname, (_, node) in loc.mapping(top["actions"][1], "actions").items():
+    action_nodes = loc.mapping(top["actions"][1], "actions")
+    actions = list(action_nodes)
+    for aname, (_, node) in action_nodes.items():
         if not (isinstance(node, yaml.ScalarNode) and node.value in ("", "null", "~")):
             loc.mapping(node, f"action {aname}", {"description"})
     if not actions:

@@ -101,7 +101,7 @@ def _definition(package: str, name: str) -> str:
     return path.read_text()
 
 
-_FIELD = re.compile(r"^\s*([A-Za-z0-9_/]+)(\[[^\]]*\])?\s+([A-Za-z0-9_]+)")
+_FIELD = re.compile(r"^\s*([A-Za-z0-9_/]+)(?:\[[^\]]*\])?\s+[A-Za-z0-9_]+")  # type[array] name
 
 
 def _dependencies(package: str, text: str) -> list[tuple[str, str]]:
@@ -109,11 +109,9 @@ def _dependencies(package: str, text: str) -> list[tuple[str, str]]:
     for line in text.splitlines():
         line = line.split("#", 1)[0]
         match = _FIELD.match(line)
-        if not match or "=" in line.split(match.group(3), 1)[1][:2]:
-            continue  # blank, comment or constant
+        if not match or match.group(1) in PRIMITIVE_TYPES:
+            continue  # blank, comment, primitive field or constant (constants are always primitive)
         base = match.group(1)
-        if base in PRIMITIVE_TYPES:
-            continue
         if base == "Header":
             deps.append(("std_msgs", "Header"))
         elif "/" in base:

@@ -41,8 +41,6 @@ def record_scripted_run(path: str | Path, *, run_id: str, task: str = "round-12m
                         config: ScriptedConfig = ScriptedConfig(), domain: Domain | None = None,
                         overwrite: bool = False) -> Path:
     """Write one scripted run to ``path`` and return it."""
-    import cv2
-
     domain = domain or load_domain()
     info = TASKS[task]
     rng = np.random.default_rng(seed)
@@ -97,7 +95,7 @@ def record_scripted_run(path: str | Path, *, run_id: str, task: str = "round-12m
         else:
             action[i] = "Insert"
             prev = state[i - 1]
-            if prev in ("FALLEN",):
+            if prev == "FALLEN":
                 pos[i], state[i] = pos[i - 1], "FALLEN"
             elif prev in ("ALIGNED", "INSERTED", "FULLYINSERTED"):
                 s = ti - t_prepare - t_contact - t_search
@@ -130,7 +128,7 @@ def record_scripted_run(path: str | Path, *, run_id: str, task: str = "round-12m
             rec.twist(t_ns, vel[i] + rng.normal(0, 5e-4, 3), rng.normal(0, 1e-3, 3))
             rec.wrench(t_ns, force[i], torque[i])
             if i % frame_every == 0:
-                rec.image(t_ns, _render(cv2, px, pos[i], hole_error, state[i], rng))
+                rec.image(t_ns, _render(px, pos[i], hole_error, state[i], rng))
                 rec.truth(t_ns, state[i], _predicates(domain, pos[i], state[i], depth_total),
                           {"tip_z_m": pos[i, 2], "lateral_error_m": float(np.linalg.norm(pos[i, :2] - hole_error))})
         rec.set_outcome(outcome)
@@ -155,8 +153,10 @@ def _predicates(domain: Domain, p: np.ndarray, state: str, depth_total: float) -
     return {name: (geometric.get(name, False) if v is None else v) for name, v in zip(domain.predicate_names, row)}
 
 
-def _render(cv2, px: int, p: np.ndarray, hole: np.ndarray, state: str, rng) -> np.ndarray:
+def _render(px: int, p: np.ndarray, hole: np.ndarray, state: str, rng) -> np.ndarray:
     """A wrist-camera-like view: board, hole, and the peg's tip growing as it approaches."""
+    import cv2
+
     image = np.full((px, px, 3), (118, 112, 104), np.uint8)
     scale = px / 0.03  # 30 mm across the view, centred on the nominal hole
     centre = np.array([px / 2, px / 2])
