@@ -2,27 +2,22 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pandas as pd
 
 from nistbench.dataset import Dataset, frames
 from nistbench.dataset.manifest import write_parquet_atomic
+from nistbench.errors import DatasetError
 from nistbench.progress import track
-
-EXPORT_STREAMS = ("pose", "twist", "wrench", "image", "camera_info", "primitive", "truth")
-
 
 def export_parquet(dataset: Dataset, out: Path, *, images: bool = True, progress: bool = False) -> list[Path]:
     """Write ``out/<stream>.parquet`` (all runs, with a ``run_id`` column), ``frames.parquet`` and
     ``manifest.parquet``. Dict-valued columns (primitive params, camera matrices) become JSON text."""
-    import json
-
-    from nistbench.errors import DatasetError
-
     if out.exists() and not out.is_dir():
         raise DatasetError("export target exists and is not a folder", path=out)
-    parts: dict[str, list[pd.DataFrame]] = {s: [] for s in EXPORT_STREAMS}
+    parts: dict[str, list[pd.DataFrame]] = {}
     for run_id in track(dataset.run_ids, "exporting runs", total=len(dataset.run_ids), enabled=progress):
         run = dataset.read(run_id)
         for stream, df in run.streams.items():
@@ -33,7 +28,7 @@ def export_parquet(dataset: Dataset, out: Path, *, images: bool = True, progress
                 if df[column].dtype == object and len(df) and isinstance(df[column].iloc[0], (dict, tuple, list)):
                     df[column] = [json.dumps(v) for v in df[column]]
             df.insert(0, "run_id", run_id)
-            parts[stream].append(df)
+            parts.setdefault(stream, []).append(df)
     written = []
     for stream, dfs in parts.items():
         if dfs:
