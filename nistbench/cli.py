@@ -39,27 +39,86 @@ def main(version: Annotated[bool, typer.Option("--version", callback=_version, i
 
 
 class Source(str, Enum):
+    sim = "sim"
     scripted = "scripted"
 
 
 @app.command()
 def record(
-    out_dir: Annotated[Path, typer.Option("--out", help="Dataset folder to write (runs/ and manifest).")],
-    source: Annotated[Source, typer.Option(help="Where the runs come from.")] = Source.scripted,
-    runs: Annotated[int, typer.Option(min=1, help="Number of runs.")] = 4,
-    seed: Annotated[int, typer.Option(help="Seed of the first run; run k uses seed + k.")] = 0,
+    out_dir: Annotated[Path, typer.Option("--out", help="Dataset folder to write (runs/, manifest, definition).")],
+    source: Annotated[Source, typer.Option(help="Where the runs come from: the MuJoCo simulation, or the "
+                                                "kinematic scripted stand-in.")] = Source.sim,
+    definition: Annotated[Optional[Path], typer.Option(
+        help="Dataset definition file (sim) [default: nist-sim-v1, as benchmarks/datasets/nist-sim-v1.yaml].")]
+    = None,
+    tasks: Annotated[Optional[str], typer.Option(help="'all' or comma-separated task names (sim).")] = None,
+    runs_per_task: Annotated[Optional[int], typer.Option(min=1, help="Runs per task (sim).")] = None,
+    image_px: Annotated[Optional[int], typer.Option(help="Camera image size, e.g. 500 (sim) [default: 128].")]
+    = None,
+    image_rate: Annotated[Optional[int], typer.Option(help="Camera rate in Hz (sim) [default: 10].")] = None,
+    signal_rate: Annotated[Optional[int], typer.Option(help="Pose/twist/wrench rate in Hz (sim) [default: 100].")]
+    = None,
+    quick: Annotated[bool, typer.Option("--quick", help="Test scale: one short run per task, 64 px (sim).")]
+    = False,
+    jobs: Annotated[int, typer.Option(min=1, help="Worker processes (sim).")] = 1,
+    runs: Annotated[int, typer.Option(min=1, help="Number of runs (scripted).")] = 4,
+    seed: Annotated[Optional[int], typer.Option(help="Base seed (sim: of the definition; scripted: run k "
+                                                     "uses seed + k).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Rewrite runs that exist.")] = False,
 ) -> None:
-    """Record runs into a dataset (scripted stand-in source; the MuJoCo simulator replaces it)."""
+    """Record runs into a dataset: simulated insertions (default) or the scripted stand-in."""
     from nistbench.dataset import Dataset
-    from nistbench.sources.scripted import record_dataset
 
     try:
-        written, skipped = record_dataset(out_dir, runs=runs, seed=seed, overwrite=overwrite, progress=True)
-        dataset = Dataset.open(out_dir)
+        if source is Source.scripted:
+            from nistbench.sources.scripted import record_dataset
+
+            written, skipped = record_dataset(out_dir, runs=runs, seed=seed or 0, overwrite=overwrite,
+                                              progress=True)
+            dataset = Dataset.open(out_dir)
+            out.print(f"wrote {written} run(s), kept {skipped} existing, in {out_dir} ({len(dataset.run_ids)} runs)")
+            return
+        _record_sim(out_dir, definition, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
+                    seed, overwrite)
     except NistbenchError as exc:
         _fail(exc)
-    out.print(f"wrote {written} run(s), kept {skipped} existing, in {out_dir} ({len(dataset.run_ids)} runs)")
+
+
+def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
+                seed, overwrite) -> None:
+    import dataclasses
+
+    from nistbench.dataset import Dataset
+    from nistbench.sim import dataset as simds
+
+    d = simds.DatasetDefinition.load(definition_path) if definition_path else simds.DatasetDefinition()
+    if quick:
+        d = simds.quick(d)
+    sim_changes = {k: v for k, v in (("image_px", image_px), ("image_rate_hz", image_rate),
+                                     ("signal_rate_hz", signal_rate)) if v is not None}
+    if sim_changes:
+        try:
+            d = d.replace(sim=dataclasses.replace(d.sim, **sim_changes))
+        except TypeError as exc:  # pragma: no cover - options are typed
+            raise NistbenchError(str(exc)) from None
+    changes = {k: v for k, v in (("runs_per_task", runs_per_task), ("seed", seed)) if v is not None}
+    if tasks is not None:
+        changes["tasks"] = tuple(simds.resolve_tasks(tasks))
+    d = d.replace(**changes)
+    summary = simds.record_dataset(out_dir, d, jobs=jobs, overwrite=overwrite, progress=True)
+    dataset = Dataset.open(out_dir)
+    table = Table("task", "runs", "success", *simds.FAILURE_REASONS.values(), title="outcomes per task")
+    counts = simds.outcome_table(summary.runs)
+    for task in d.tasks:
+        row = counts.get(task, {})
+        table.add_row(task, str(sum(row.values())), str(row.get("fully inserted", 0)),
+                      *(str(row.get(r, 0)) for r in simds.FAILURE_REASONS))
+    out.print(table)
+    wall = sum(r["wall_s"] for r in summary.written)
+    sim_s = sum(r["duration_s"] for r in summary.written)
+    speed = f", {sim_s / wall:.1f} simulated s per worker-second" if wall > 0 else ""
+    out.print(f"wrote {len(summary.written)} run(s), kept {len(summary.kept)} existing, in {out_dir} "
+              f"({len(dataset.run_ids)} runs{speed})")
 
 
 @app.command()

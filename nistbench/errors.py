@@ -59,3 +59,7 @@ class DomainError(NistbenchError):
 
 class DatasetError(NistbenchError):
     """A dataset folder is missing runs, has duplicate run ids or an unreadable manifest."""
+
+
+class SimError(NistbenchError):
+    """The simulator cannot run: unknown task, impossible rates, a missing OpenGL backend, a bad definition."""

@@ -51,7 +51,7 @@ states:
     description: In free space above the board.
     color: "#9e9e9e"
     actions: [Prepare, MakeContact]
-    next: [ONSURFACE, FALLEN]
+    next: [ONSURFACE, ALIGNED, FALLEN]  # ALIGNED: the part lands right in the hole's opening
     predicates:
       motion-force-in-contact: false
       motion-force-axis-aligned: false

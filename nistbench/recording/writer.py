@@ -131,6 +131,7 @@ class Recorder:
         self._error: BaseException | None = None
         self._primitive_index = 0
         self._outcome: str | None = None
+        self._notes = run.notes
         self._last_stamp_ns = -(2**63)
         self._max_backlog = 0
         self._flushes = 0
@@ -268,11 +269,14 @@ class Recorder:
 
     # --- outcome and closing -----------------------------------------------------------------------------
 
-    def set_outcome(self, outcome: str) -> None:
-        """The run's outcome, written to the ``run`` metadata when the recorder closes."""
+    def set_outcome(self, outcome: str, notes: str | None = None) -> None:
+        """The run's outcome (and, if given, its ``notes``, e.g. why it failed), written to the ``run`` metadata
+        when the recorder closes."""
         if outcome not in OUTCOMES:
             raise RecorderError(f"outcome must be one of {OUTCOMES}, got {outcome!r}")
         self._outcome = outcome
+        if notes is not None:
+            self._notes = str(notes)
 
     def close(self, outcome: str | None = None, *, keep_partial: bool = False) -> Path:
         """Finish the file (summary, indexes, final ``run`` metadata) and move it to its final name, or leave it
@@ -288,7 +292,7 @@ class Recorder:
             self._file.close()
             raise RecorderError(f"recording failed, partial file kept: {self._error}", path=self._partial)
         end = self._last_stamp_ns if self._last_stamp_ns > -(2**63) else None
-        final = replace(self.run, outcome=self._outcome or "incomplete", end_time_ns=end)
+        final = replace(self.run, outcome=self._outcome or "incomplete", end_time_ns=end, notes=self._notes)
         self._writer.add_metadata(RunInfo.metadata_name, final.to_metadata())
         self._writer.finish()
         self._file.flush()

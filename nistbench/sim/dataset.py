@@ -1,0 +1,229 @@
+"""A simulated dataset from its definition: which tasks, how many runs, which seeds, at which rates and sizes.
+
+The definition is a small YAML file (``benchmarks/datasets/nist-sim-v1.yaml`` is the published one). Recording
+writes the resolved definition (every setting, defaults included) to ``DATASET/definition.yaml`` and refuses a
+folder whose runs came from different settings. Run ``k`` of task ``t`` is ``<t>-<k:03d>`` with seed
+``seed + 1000 * index(t) + k`` (index in the fixed order of ``nistbench.sim.tasks.TASKS``), so a subset of tasks
+or more runs per task gives the same runs, and folders of one definition can be extended or merged.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import multiprocessing
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from nistbench.errors import SimError
+from nistbench.sim.config import SimConfig
+from nistbench.sim.tasks import TASKS, resolve_tasks  # noqa: F401 (resolve_tasks: CLI)
+
+DEFINITION_FILE = "definition.yaml"
+# nistbench.sim.run.failure_reason's reasons, with the outcome table's column names
+FAILURE_REASONS = {"search time-out": "time-out", "fell off the mount": "fell", "dropped from the gripper": "dropped",
+                   "stuck in the hole": "stuck", "false alignment": "false align", "not inserted": "other"}
+SEED_STRIDE = 1000  # runs per task before seeds of two tasks would overlap
+
+
+@dataclass(frozen=True)
+class DatasetDefinition:
+    name: str = "nist-sim-v1"
+    tasks: tuple[str, ...] = tuple(TASKS)
+    runs_per_task: int = 15
+    seed: int = 0
+    sim: SimConfig = field(default_factory=SimConfig)
+    description: str = ("The published simulated dataset: 8 NIST ATB1 tasks x 15 runs of the open-loop policy, "
+                        "128x128 RGB at 10 Hz, pose/twist/wrench at 100 Hz.")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", tuple(resolve_tasks(list(self.tasks))))
+        if not 1 <= self.runs_per_task <= SEED_STRIDE:
+            raise SimError(f"runs per task must be 1..{SEED_STRIDE}, got {self.runs_per_task}")
+
+    def runs(self) -> list[tuple[str, str, int]]:
+        """(run id, task, seed) of every run, task by task."""
+        order = list(TASKS)
+        return [(f"{t}-{k:03d}", t, self.seed + SEED_STRIDE * order.index(t) + k)
+                for t in self.tasks for k in range(self.runs_per_task)]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "description": self.description, "tasks": list(self.tasks),
+                "runs_per_task": self.runs_per_task, "seed": self.seed, "sim": _plain(self.sim.to_dict())}
+
+    @classmethod
+    def from_dict(cls, data: dict, *, label: str = "definition") -> DatasetDefinition:
+        if not isinstance(data, dict):
+            raise SimError(f"{label}: a dataset definition is a mapping")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise SimError(f"{label}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+        data = dict(data)
+        tasks = data.get("tasks", "all")
+        data["tasks"] = tuple(resolve_tasks(tasks if isinstance(tasks, str) else list(tasks)))
+        try:
+            data["sim"] = SimConfig.from_dict(data.get("sim") or {})
+            return cls(**data)
+        except SimError as exc:
+            raise SimError(f"{label}: {exc.message}") from None
+        except TypeError as exc:
+            raise SimError(f"{label}: {exc}") from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> DatasetDefinition:
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except FileNotFoundError:
+            raise SimError("dataset definition not found", path=path) from None
+        except yaml.YAMLError as exc:
+            raise SimError(f"not valid YAML ({exc})", path=path) from None
+        return cls.from_dict(data, label=str(path))
+
+    def recording_key(self) -> dict:
+        """What must match for runs to belong to one dataset (tasks and run counts may grow)."""
+        return {"seed": self.seed, "sim": _plain(self.sim.to_dict())}
+
+    def replace(self, **changes) -> DatasetDefinition:
+        return dataclasses.replace(self, **changes)
+
+
+def quick(definition: DatasetDefinition) -> DatasetDefinition:
+    """The test scale: one run per task, 64-pixel images."""
+    sim = dataclasses.replace(definition.sim, image_px=64)
+    return definition.replace(name=f"{definition.name}-quick", runs_per_task=1, sim=sim)
+
+
+def _plain(value):
+    """Tuples to lists, recursively (YAML and JSON round trips)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _differences(a, b, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _differences(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [f"{prefix[:-1]} ({a!r} here, {b!r} requested)"]
+
+
+def _check_folder(out_dir: Path, definition: DatasetDefinition) -> DatasetDefinition:
+    """The definition to store in ``out_dir``: refuses a folder of another definition, merges task lists."""
+    stored_path = out_dir / DEFINITION_FILE
+    if not stored_path.exists():
+        if any((out_dir / "runs").glob("*.mcap")):
+            raise SimError(f"{out_dir} holds runs without a {DEFINITION_FILE} (not a simulated dataset, or "
+                           f"recorded by another source); choose another --out")
+        return definition
+    stored = DatasetDefinition.load(stored_path)
+    diff = _differences(stored.recording_key(), definition.recording_key())
+    if diff:
+        raise SimError(f"{out_dir} holds runs of another dataset definition (differs in: {'; '.join(diff[:4])}"
+                       f"{'; ...' if len(diff) > 4 else ''}); choose another --out, or --overwrite to replace them")
+    tasks = tuple(dict.fromkeys(stored.tasks + definition.tasks))
+    return definition.replace(name=stored.name, tasks=tasks,
+                              runs_per_task=max(stored.runs_per_task, definition.runs_per_task))
+
+
+def _write_definition(out_dir: Path, definition: DatasetDefinition) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir / f".{DEFINITION_FILE}.tmp"
+    header = ("# Resolved dataset definition (every setting): nistbench record --definition THIS_FILE "
+              "regenerates these runs.\n")
+    tmp.write_text(header + yaml.safe_dump(definition.to_dict(), sort_keys=False))
+    os.replace(tmp, out_dir / DEFINITION_FILE)
+
+
+@dataclass
+class RecordSummary:
+    written: list[dict]
+    kept: list[dict]
+
+    @property
+    def runs(self) -> list[dict]:
+        return sorted(self.written + self.kept, key=lambda r: r["run_id"])
+
+
+def _record_one(out_dir: str, run_id: str, task: str, seed: int, sim: dict, overwrite: bool,
+                definition_name: str) -> dict:
+    """Worker: record one run (its own process when --jobs > 1; plants are reused within the process)."""
+    from nistbench.dataset.manifest import run_path
+    from nistbench.recording import partial_path
+    from nistbench.sim.run import simulate_run
+
+    path = run_path(out_dir, run_id)
+    stale = partial_path(path).exists()  # an interrupted run: recorded again from its seed
+    r = simulate_run(path, run_id=run_id, task=task, seed=seed, config=SimConfig.from_dict(sim),
+                     overwrite=overwrite or stale, extra_config={"dataset": definition_name})
+    return {"run_id": run_id, "task": task, "seed": seed, "outcome": r.outcome, "reason": r.reason,
+            "duration_s": r.duration_s, "wall_s": r.wall_s, "bytes": path.stat().st_size}
+
+
+def _kept(path: Path, run_id: str, task: str, seed: int) -> dict:
+    from nistbench.recording.summary import summarize
+
+    s = summarize(path)
+    return {"run_id": run_id, "task": task, "seed": seed, "outcome": s.info.outcome,
+            "reason": s.info.notes or s.info.outcome, "duration_s": s.duration_s, "wall_s": 0.0,
+            "bytes": path.stat().st_size}
+
+
+def record_dataset(out_dir: str | Path, definition: DatasetDefinition, *, jobs: int = 1, overwrite: bool = False,
+                   progress: bool = False) -> RecordSummary:
+    """Record every run of ``definition`` into ``out_dir``; finished runs are kept unless ``overwrite``, a
+    half-written one (``.partial``) is redone. ``jobs`` worker processes. Ctrl-C keeps every finished run."""
+    from nistbench.dataset.manifest import run_path
+    from nistbench.progress import track
+    from nistbench.sim import gl
+
+    out_dir = Path(out_dir)
+    if jobs < 1:
+        raise SimError(f"--jobs must be at least 1, got {jobs}")
+    if not overwrite:
+        definition = _check_folder(out_dir, definition)
+    gl.check_rendering()  # a missing GL backend fails here, before any run starts
+    _write_definition(out_dir, definition)
+    todo, kept = [], []
+    for run_id, task, seed in definition.runs():
+        path = run_path(out_dir, run_id)
+        if path.exists() and not overwrite:
+            kept.append(_kept(path, run_id, task, seed))
+        else:
+            todo.append((run_id, task, seed))
+    sim = _plain(definition.sim.to_dict())
+    args = [(str(out_dir), run_id, task, seed, sim, overwrite, definition.name) for run_id, task, seed in todo]
+    written: list[dict] = []
+    if jobs == 1 or len(args) <= 1:
+        for a in track(args, f"recording {definition.name}", total=len(args), enabled=progress):
+            written.append(_record_one(*a))
+    else:
+        context = multiprocessing.get_context("spawn")  # no forked GL or recorder threads
+        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(args)), mp_context=context) as pool:
+            futures = [pool.submit(_record_one, *a) for a in args]
+            try:
+                for f in track(cf.as_completed(futures), f"recording {definition.name}", total=len(futures),
+                               enabled=progress):
+                    written.append(f.result())
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+    return RecordSummary(written=written, kept=kept)
+
+
+def outcome_table(runs: list[dict]) -> dict[str, dict[str, int]]:
+    """task -> {reason: count} (reason "fully inserted" is a success)."""
+    table: dict[str, dict[str, int]] = {}
+    for r in runs:
+        row = table.setdefault(r["task"], {})
+        row[r["reason"]] = row.get(r["reason"], 0) + 1
+    return table

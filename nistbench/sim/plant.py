@@ -1,0 +1,169 @@
+"""The simulated robot and board of one task: MuJoCo model and data, impedance command, sensors, camera.
+
+One :class:`Plant` per task is built per process and reused across runs; :meth:`Plant.reset` applies a run's
+randomization (hole pose, friction, start pose) to the model's fields, so no run recompiles the model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from nistbench.sim import gl
+from nistbench.sim.policy import Command
+from nistbench.sim.scene import EE_MASS_KG, Gains, build_mjcf
+from nistbench.sim.tasks import TaskSpec
+from nistbench.sim.truth import Geometry, footprint_checks
+
+GRAVITY = 9.81
+_TRANSLATION_MASS = EE_MASS_KG + 0.05 + 0.03  # end-effector, wrist, armature: for the damping of the gains
+
+
+@dataclass(frozen=True)
+class Sensed:
+    """True (noise-free) robot-side signals; the run adds noise and bias."""
+
+    position: np.ndarray  # tool centre point (nominal tip), board frame
+    orientation: np.ndarray  # xyzw
+    velocity: np.ndarray
+    angular_velocity: np.ndarray
+    force: np.ndarray  # environment on tool (including the part's weight), sensor frame
+    torque: np.ndarray
+
+
+class Plant:
+    def __init__(self, spec: TaskSpec, *, image_px: int = 128) -> None:
+        mujoco = gl.import_mujoco()
+        self.mujoco = mujoco
+        self.spec = spec
+        self.image_px = image_px
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(spec, image_px=image_px))
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        name = lambda kind, n: mujoco.mj_name2id(m, kind, n)  # noqa: E731
+        self.mount = name(mujoco.mjtObj.mjOBJ_BODY, "mount")
+        self.ee = name(mujoco.mjtObj.mjOBJ_BODY, "ee")
+        self.part_body = name(mujoco.mjtObj.mjOBJ_BODY, "part")
+        self.part_geom = name(mujoco.mjtObj.mjOBJ_GEOM, "part")
+        self.tip_site = name(mujoco.mjtObj.mjOBJ_SITE, "tip")
+        self.grip = name(mujoco.mjtObj.mjOBJ_EQUALITY, "grip")
+        self.camera = name(mujoco.mjtObj.mjOBJ_CAMERA, "wrist")
+        self.mount_geoms = np.flatnonzero(m.geom_bodyid == self.mount)
+        self.part_qpos = m.jnt_qposadr[m.body_jntadr[self.part_body]]
+        self.part_dof = m.jnt_dofadr[m.body_jntadr[self.part_body]]
+        self._force_adr = m.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, "F")]
+        self._torque_adr = m.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, "T")]
+        self._gains: Gains | None = None
+        self._kv = np.zeros(3)
+        self._renderer = None
+        self._force6 = np.zeros(6)
+
+    # --- run setup ---------------------------------------------------------------------------------------
+
+    def reset(self, *, hole: np.ndarray, friction: float, start: np.ndarray) -> None:
+        mj, m, d = self.mujoco, self.model, self.data
+        mj.mj_resetData(m, d)
+        m.body_pos[self.mount] = hole
+        m.geom_friction[self.mount_geoms, 0] = friction
+        m.geom_friction[self.part_geom, 0] = friction
+        d.qpos[0:3] = start
+        d.qpos[3:6] = 0.0
+        q = self.part_qpos
+        d.qpos[q:q + 3] = start + np.array([0, 0, self.spec.length / 2])
+        d.qpos[q + 3:q + 7] = (1, 0, 0, 0)
+        d.eq_active[self.grip] = 1
+        self._gains = None
+        self.apply(Command(start.copy(), np.zeros(3), np.zeros(3), Gains()))
+        mj.mj_forward(m, d)
+
+    def release(self) -> None:
+        """Open the gripper: the part drops."""
+        self.data.eq_active[self.grip] = 0
+
+    @property
+    def gripped(self) -> bool:
+        return bool(self.data.eq_active[self.grip])
+
+    # --- control -----------------------------------------------------------------------------------------
+
+    def _set_gains(self, g: Gains) -> None:
+        m = self.model
+        k = np.array([g.k_xy, g.k_xy, g.k_z, g.k_rot, g.k_rot, g.k_rot])
+        inertia = 3.5e-3  # about the tip: the end-effector's mass sits ~70 mm above it
+        mass = np.array([_TRANSLATION_MASS] * 3 + [inertia] * 3)
+        kv = 2 * g.zeta * np.sqrt(k * mass)
+        m.actuator_gainprm[0:6, 0] = k
+        m.actuator_biasprm[0:6, 1] = -k
+        m.actuator_biasprm[0:6, 2] = -kv
+        self._kv = kv[:3]
+        self._gains = g
+
+    def apply(self, cmd: Command) -> None:
+        """F = -K_P (x - x_d) - K_D (xdot - xdot_d) + F_ff, plus the known weight of the held part."""
+        if cmd.gains != self._gains:
+            self._set_gains(cmd.gains)
+        d = self.data
+        d.ctrl[0:3] = cmd.target
+        d.ctrl[3:6] = 0.0
+        d.ctrl[6:9] = cmd.force + self._kv * cmd.target_velocity
+        d.ctrl[8] += self.spec.mass_kg * GRAVITY
+
+    def step(self, n: int) -> None:
+        self.mujoco.mj_step(self.model, self.data, nstep=n)
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    # --- sensing -----------------------------------------------------------------------------------------
+
+    def sense(self) -> Sensed:
+        d = self.data
+        q = d.xquat[self.ee]  # wxyz
+        s = d.sensordata
+        return Sensed(d.qpos[0:3].copy(), np.array([q[1], q[2], q[3], q[0]]), d.qvel[0:3].copy(),
+                      d.qvel[3:6].copy(), -s[self._force_adr:self._force_adr + 3].copy(),
+                      -s[self._torque_adr:self._torque_adr + 3].copy())
+
+    def contact_force(self) -> float:
+        """Total normal force of the contacts on the part (N)."""
+        mj, m, d = self.mujoco, self.model, self.data
+        total = 0.0
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.geom1 == self.part_geom or c.geom2 == self.part_geom:
+                mj.mj_contactForce(m, d, i, self._force6)
+                total += self._force6[0]
+        return float(total)
+
+    def geometry(self) -> Geometry:
+        d = self.data
+        tip = d.site_xpos[self.tip_site]
+        hole = d.xpos[self.mount]
+        lateral, in_opening, on_mount = footprint_checks(self.spec, tip, hole)
+        axis_z = d.xmat[self.part_body].reshape(3, 3)[2, 2]
+        v = d.qvel[self.part_dof:self.part_dof + 3]  # free joint: linear velocity of the body origin, world
+        return Geometry(depth=float(hole[2] - tip[2]), lateral=lateral, tip_vz=float(v[2]),
+                        contact_force=self.contact_force(), in_opening=in_opening, on_mount=on_mount,
+                        gripped=self.gripped, tilt=float(math.acos(min(1.0, max(-1.0, axis_z)))))
+
+    # --- camera ------------------------------------------------------------------------------------------
+
+    def render(self) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = gl.renderer(self.model, self.image_px)
+        self._renderer.update_scene(self.data, camera=self.camera)
+        return self._renderer.render()
+
+    def camera_matrix(self) -> list[float]:
+        """Pinhole intrinsics of the wrist camera (row-major 3x3, pixels)."""
+        px = self.image_px
+        f = (px / 2) / math.tan(math.radians(self.model.cam_fovy[self.camera]) / 2)
+        return [f, 0.0, px / 2, 0.0, f, px / 2, 0.0, 0.0, 1.0]
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,178 @@
+"""One simulated run: the open-loop policy on a randomized task, recorded through the Recorder.
+
+The run's seed fixes everything: the randomization, the sensor noise and the camera noise come from three
+independent streams spawned from it, so rendering on or off never changes the physics, and the same seed gives
+the same file byte for byte (the Recorder's stamp clock).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nistbench import __version__
+from nistbench.domain import Domain, load_domain
+from nistbench.recording import Recorder, RunInfo
+from nistbench.sim.config import PHYSICS_RATE_HZ, RunSetup, SimConfig, draw_setup
+from nistbench.sim.plant import Plant
+from nistbench.sim.policy import Observation, OpenLoopPolicy
+from nistbench.sim.tasks import TaskSpec, task as get_task
+from nistbench.sim.truth import TruthTracker
+
+T0_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z: simulated time starts here, so files are reproducible
+GRIP_SLIP_S = 0.05
+TARE_S = 0.1
+
+_PLANTS: dict[tuple[str, int], Plant] = {}
+
+
+def plant_for(spec: TaskSpec, image_px: int) -> Plant:
+    """This process's plant of a task (one model, data and renderer per task, reused across runs)."""
+    key = (spec.name, image_px)
+    if key not in _PLANTS:
+        _PLANTS[key] = Plant(spec, image_px=image_px)
+    return _PLANTS[key]
+
+
+@dataclass
+class RunResult:
+    run_id: str
+    task: str
+    seed: int
+    outcome: str
+    reason: str
+    duration_s: float
+    frames: int
+    states: list[str] = field(repr=False)
+    endings: list[tuple[str, str]]
+    setup: RunSetup = field(repr=False)
+    wall_s: float = 0.0
+    path: Path | None = None
+    truth_jumps: int = 0  # transitions the domain does not allow (see TruthTracker)
+
+
+def failure_reason(states: list[str], endings: list[tuple[str, str]], gripped: bool) -> tuple[str, str]:
+    """(outcome, reason) of a finished run from its truth sequence and how its primitives ended."""
+    final = states[-1] if states else "FREE"
+    if final == "FULLYINSERTED":
+        return "success", "fully inserted"
+    if not gripped:
+        return "failure", "dropped from the gripper"
+    if "FALLEN" in states:
+        return "failure", "fell off the mount"
+    ended = dict(endings)
+    if ended.get("Search") == "timeout":
+        return "failure", "search time-out"
+    if final in ("INSERTED", "ALIGNED"):
+        return "failure", "stuck in the hole"
+    if ended.get("Search") == "dropped":
+        return "failure", "false alignment"
+    return "failure", "not inserted"
+
+
+def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
+                 config: SimConfig = SimConfig(), domain: Domain | None = None, render: bool = True,
+                 overwrite: bool = False, extra_config: dict | None = None,
+                 setup: RunSetup | None = None) -> RunResult:
+    """Simulate one run; write it to ``path`` (``.mcap``) unless ``path`` is None (physics and truth only).
+    ``setup`` replaces the randomization drawn from the seed (the noise streams still come from the seed)."""
+    wall0 = time.perf_counter()
+    domain = domain or load_domain()
+    spec = get_task(task)
+    setup_rng, noise_rng, image_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+    drawn = draw_setup(config, setup_rng)
+    setup = setup or drawn
+    plant = plant_for(spec, config.image_px)
+    plant.reset(hole=setup.hole, friction=setup.friction, start=setup.start)
+    policy = OpenLoopPolicy(setup.policy, depth_m=spec.depth)
+    tracker = TruthTracker(spec, domain, config.truth)
+    r = config.randomization
+
+    physics_per_ctrl = PHYSICS_RATE_HZ // config.control_rate_hz
+    ctrl_per_signal = config.control_rate_hz // config.signal_rate_hz
+    signal_per_image = config.signal_rate_hz // config.image_rate_hz
+    n_ctrl = int(round(config.max_duration_s * config.control_rate_hz))
+    noise = noise_rng.standard_normal((n_ctrl + 1, 15))
+    noise[:, 0:3] *= r.position_noise_m
+    noise[:, 3:6] *= r.velocity_noise_mps
+    noise[:, 6:9] *= r.angular_velocity_noise_radps
+    noise[:, 9:12] = noise[:, 9:12] * setup.force_noise_n + setup.force_bias_n
+    noise[:, 12:15] = noise[:, 12:15] * setup.torque_noise_nm + setup.torque_bias_nm
+    tare_ticks = max(1, int(TARE_S * config.control_rate_hz))
+
+    recorder = None
+    if path is not None:
+        run_info = RunInfo(run_id=run_id, task=spec.name, source="sim", seed=seed, start_time_ns=T0_NS)
+        source_config = {"source": "sim", "seed": seed, "task": spec.name, "toolkit_version": __version__,
+                         "mujoco_version": plant.mujoco.__version__, "config": config.to_dict(),
+                         "setup": setup.describe(), **(extra_config or {})}
+        recorder = Recorder(path, run=run_info, task=spec.info, domain=domain, source_config=source_config,
+                            clock="stamp", overwrite=overwrite, jpeg_quality=config.jpeg_quality)
+        recorder.camera_info(T0_NS, width=config.image_px, height=config.image_px, k=plant.camera_matrix())
+
+    states: list[str] = []
+    primitive_name: str | None = None
+    tare = np.zeros(6)
+    over_grip_s, done_at, k = 0.0, None, 0
+    try:
+        for k in range(n_ctrl + 1):
+            t = k / config.control_rate_hz
+            t_ns = T0_NS + k * (1_000_000_000 // config.control_rate_hz)
+            s = plant.sense()
+            nz = noise[k]
+            pos, vel, ang = s.position + nz[0:3], s.velocity + nz[3:6], s.angular_velocity + nz[6:9]
+            force, torque = s.force + nz[9:12], s.torque + nz[12:15]
+            if k < tare_ticks:  # the robot zeroes its force/torque sensor in free space at the start
+                tare += (np.concatenate([force, torque]) - tare) / (k + 1)
+            obs = Observation(t, pos, vel, force - tare[:3], torque - tare[3:])
+            cmd, started = policy.step(obs)
+            if started is not None:
+                primitive_name = started.name
+                if recorder is not None:
+                    recorder.primitive(t_ns, started.name, started.params())
+            if k % ctrl_per_signal == 0:
+                if recorder is not None:
+                    recorder.pose(t_ns, pos, s.orientation)
+                    recorder.twist(t_ns, vel, ang)
+                    recorder.wrench(t_ns, force, torque)
+                if (k // ctrl_per_signal) % signal_per_image == 0:
+                    geometry = plant.geometry()
+                    state, predicates = tracker.update(geometry, primitive_name)
+                    states.append(state)
+                    if recorder is not None:
+                        if render:
+                            recorder.image(t_ns, _expose(plant.render(), setup, image_rng))
+                        recorder.truth(t_ns, state, predicates, geometry.measures())
+            if policy.done:
+                done_at = t if done_at is None else done_at
+                if t - done_at >= setup.policy.hold_s:
+                    break
+            if plant.gripped:
+                over_grip_s = over_grip_s + 1 / config.control_rate_hz \
+                    if np.linalg.norm(s.force) > setup.grip_force_n else 0.0
+                if over_grip_s >= GRIP_SLIP_S:
+                    plant.release()
+            plant.apply(cmd)
+            plant.step(physics_per_ctrl)
+        outcome, reason = failure_reason(states, policy.endings, plant.gripped)
+        if recorder is not None:
+            recorder.set_outcome(outcome, notes=reason)
+            recorder.close()
+    except BaseException:
+        if recorder is not None:
+            recorder.close(keep_partial=True)  # a finished, readable file, still named .partial
+        raise
+    return RunResult(run_id=run_id, task=spec.name, seed=seed, outcome=outcome, reason=reason,
+                     duration_s=k / config.control_rate_hz, frames=len(states), states=states,
+                     endings=list(policy.endings), setup=setup, wall_s=time.perf_counter() - wall0,
+                     path=None if recorder is None else Path(path), truth_jumps=tracker.jumps)
+
+
+def _expose(image: np.ndarray, setup: RunSetup, rng: np.random.Generator) -> np.ndarray:
+    """Camera exposure gain and sensor noise of this run."""
+    noisy = image.astype(np.float32) * setup.exposure
+    noisy += rng.standard_normal(image.shape, dtype=np.float32) * setup.image_noise
+    return np.clip(noisy, 0, 255).astype(np.uint8)

@@ -1,0 +1,148 @@
+"""Ground truth from the geometry: the symbolic state and every predicate of the domain at a camera frame.
+
+Quantities (board frame, metres): ``depth`` is how far the part's tip is below the hole's top surface (the
+mount's top); ``lateral`` is the tip's offset from the hole's axis; ``in_opening`` means the part's footprint
+fits inside the hole's chamfered opening; ``on_mount`` means the footprint overlaps the mount's top. The rules,
+first match wins (docs/simulator.md has the table):
+
+1. In the opening and more than ``aligned_depth`` deep: FULLYINSERTED within ``full_margin`` of the hole's
+   bottom, INSERTED deeper than the chamfer plus ``inserted_extra``, ALIGNED otherwise (the short drop of a
+   pressed part into the chamfer, before Insert pushes it in). This holds whether or not the gripper holds it.
+2. FALLEN: the part is out of the gripper, or its tip is more than ``fall_depth`` below the surface outside the
+   opening (it went past the mount's edge).
+3. Touching the surface (on the mount, with a contact force above ``contact_force``, or, outside the opening,
+   the tip within ``surface_gap`` of the surface): SEARCHING once the Search primitive has run, ONSURFACE before; a frame that follows FREE is
+   ONSURFACE, as the domain's transitions require.
+4. FREE otherwise.
+
+A jump between two frames that the domain does not allow (SEARCHING straight to INSERTED: the drop went
+through ALIGNED within 100 ms) is reported as the one state that bridges it, one frame late.
+
+Predicates take the domain's value for the state where it specifies one, and the geometric definition below
+where the state leaves it unspecified, so every sample is consistent with the domain by construction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from nistbench.domain import Domain
+from nistbench.sim.tasks import TaskSpec
+
+
+@dataclass(frozen=True)
+class TruthConfig:
+    fall_depth_m: float = 0.0005
+    aligned_depth_m: float = 0.0003
+    inserted_extra_m: float = 0.001
+    full_margin_m: float = 0.0005
+    contact_force_n: float = 0.2
+    surface_gap_m: float = 0.0002
+    dropping_speed_mps: float = 0.002
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """The measured facts behind one truth sample."""
+
+    depth: float
+    lateral: np.ndarray  # (2,) tip minus hole axis
+    tip_vz: float
+    contact_force: float
+    in_opening: bool
+    on_mount: bool
+    gripped: bool
+    tilt: float
+
+    def measures(self) -> dict[str, float]:
+        return {"depth_m": self.depth, "lateral_error_m": float(np.linalg.norm(self.lateral)),
+                "lateral_x_m": float(self.lateral[0]), "lateral_y_m": float(self.lateral[1]),
+                "tip_vz_mps": self.tip_vz, "contact_force_n": self.contact_force,
+                "in_opening": float(self.in_opening), "on_mount": float(self.on_mount),
+                "gripped": float(self.gripped), "tilt_rad": self.tilt}
+
+
+def footprint_checks(spec: TaskSpec, tip: np.ndarray, hole: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+    """(lateral offset, in the chamfered opening, overlapping the mount's top) of a tip position."""
+    lateral = tip[:2] - hole[:2]
+    px, py = spec.half_extent
+    if spec.shape == "round":
+        in_opening = bool(np.linalg.norm(lateral) <= spec.clearance[0] / 2 + spec.chamfer)
+    else:
+        slack = np.array(spec.clearance) / 2 + spec.chamfer
+        in_opening = bool(np.all(np.abs(lateral) <= slack))
+    on_mount = bool(abs(lateral[0]) < spec.mount[0] / 2 + px and abs(lateral[1]) < spec.mount[1] / 2 + py)
+    return lateral, in_opening, on_mount
+
+
+class TruthTracker:
+    """Applies the rules frame by frame (the surface states need the previous state and the primitive)."""
+
+    def __init__(self, spec: TaskSpec, domain: Domain, config: TruthConfig = TruthConfig()) -> None:
+        self.spec = spec
+        self.domain = domain
+        self.config = config
+        self.state: str | None = None
+        self.searched = False
+        self.bridged = 0  # frames reported as the state in between (see _bridge)
+        self.jumps = 0  # transitions the domain does not allow and no single state bridges
+
+    def update(self, g: Geometry, primitive: str | None) -> tuple[str, dict[str, bool]]:
+        c, spec = self.config, self.spec
+        self.searched = self.searched or primitive == "Search"
+        if g.in_opening and g.depth > c.aligned_depth_m:
+            if g.depth >= spec.depth - c.full_margin_m:
+                state = "FULLYINSERTED"
+            elif g.depth > spec.chamfer + c.inserted_extra_m:
+                state = "INSERTED"
+            else:
+                state = "ALIGNED"
+        elif not g.gripped or g.depth > c.fall_depth_m:  # below the surface outside the opening: off the mount
+            state = "FALLEN"
+        elif g.on_mount and (g.contact_force > c.contact_force_n or (g.depth > -c.surface_gap_m and not g.in_opening)):
+            if self.state in (None, "FREE") or not self.searched:
+                state = "ONSURFACE"
+            else:
+                state = "SEARCHING"
+        else:
+            state = "FREE"
+        state = self._bridge(state)
+        self.state = state
+        return state, self.predicates(state, g)
+
+    def _bridge(self, state: str) -> str:
+        """Frames are 100 ms apart: a part that drops from SEARCHING straight past the ALIGNED band went through
+        ALIGNED between two frames. Report the state in between (one frame late) when the domain does not
+        allow the jump and exactly one state bridges it; count the jumps nothing bridges."""
+        prev = self.state
+        if prev is None or state == prev or state in self.domain.state(prev).next:
+            return state
+        bridges = [s for s in self.domain.state(prev).next if state in self.domain.state(s).next]
+        if len(bridges) == 1:
+            self.bridged += 1
+            return bridges[0]
+        self.jumps += 1
+        return state
+
+    def predicates(self, state: str, g: Geometry) -> dict[str, bool]:
+        c, spec = self.config, self.spec
+        deep = g.in_opening and g.depth > c.aligned_depth_m
+        geometric = {
+            "motion-force-in-contact": g.contact_force > c.contact_force_n,
+            "motion-force-axis-aligned": deep,
+            "motion-force-dropping": deep and g.tip_vz < -c.dropping_speed_mps,
+            "motion-force-fully-inserted": deep and g.depth >= spec.depth - c.full_margin_m,
+            "visual-above": g.depth <= c.aligned_depth_m,
+            "visual-below": g.depth > c.aligned_depth_m,
+            "visual-inserted": deep and g.depth > spec.chamfer + c.inserted_extra_m,
+            "visual-fully-inserted": deep and g.depth >= spec.depth - c.full_margin_m,
+            "visual-fallen": state == "FALLEN",
+        }
+        row = self.domain.state(state).values
+        return {name: bool(geometric.get(name, False) if v is None else v)
+                for name, v in zip(self.domain.predicate_names, row)}
