@@ -17,10 +17,10 @@ def test_record_info_doctor_export(tmp_path):
     assert result.exit_code == 0, result.output
     runs = sorted((out / "runs").glob("*.mcap"))
     assert len(runs) == 3
-    again = runner.invoke(app, ["record", "--runs", "3", "--out", str(out)])
+    again = runner.invoke(app, ["record", "--source", "scripted", "--runs", "3", "--out", str(out)])
     assert "kept 3 existing" in again.output  # resumable
     runs[1].rename(runs[1].with_name(runs[1].name + ".partial"))  # as if that run had been interrupted
-    again = runner.invoke(app, ["record", "--runs", "3", "--out", str(out)])
+    again = runner.invoke(app, ["record", "--source", "scripted", "--runs", "3", "--out", str(out)])
     assert again.exit_code == 0 and "wrote 1 run(s), kept 2 existing" in again.output, again.output
     assert runs[1].exists() and not runs[1].with_name(runs[1].name + ".partial").exists()
 

@@ -1,8 +1,8 @@
 # nist-sim-v1: the published simulated dataset. Regenerate it with
 #   nistbench record --definition benchmarks/datasets/nist-sim-v1.yaml --out data/nist-sim-v1 --jobs 2
 # (the same as: nistbench record --source sim --tasks all --runs-per-task 15 --out data/nist-sim-v1).
-# Every setting is spelled out; nistbench.sim.config documents each one. Run k of task t has seed
-# seed + 1000 * index(t) + k, index in the order of the tasks list in nistbench/sim/tasks.py.
+# Every setting is spelled out; nistbench/sim/config.py, policy.py and truth.py document each one. Run k of
+# task t has seed `seed + 1000 * index(t) + k`, index in the order of TASKS in nistbench/sim/tasks.py.
 name: nist-sim-v1
 description: 'The published simulated dataset: 8 NIST ATB1 tasks x 15 runs of the
   open-loop policy, 128x128 RGB at 10 Hz, pose/twist/wrench at 100 Hz.'
@@ -39,7 +39,7 @@ sim:
     search_freq_hz: 0.3
     search_ratio: 1.2
     search_phase_rad: 0.0
-    drop_threshold_m: 0.0008
+    drop_threshold_m: 0.0005
     search_limit_s: 25.0
     insert_speed_mps: 0.004
     insert_extra_m: 0.002
@@ -78,8 +78,8 @@ sim:
     - 1.1
     - 1.3
     search_growth_mps:
-    - 0.0001
-    - 0.0006
+    - 0.0002
+    - 0.0008
     force_noise_n:
     - 0.05
     - 0.2

@@ -24,7 +24,7 @@ class RandomizationConfig:
     start_height_m: tuple[float, float] = (0.025, 0.035)  # ... at this height
     press_force_n: tuple[float, float] = (3.0, 5.0)
     search_ratio: tuple[float, float] = (1.1, 1.3)
-    search_growth_mps: tuple[float, float] = (0.0001, 0.0005)
+    search_growth_mps: tuple[float, float] = (0.0002, 0.0008)
     force_noise_n: tuple[float, float] = (0.05, 0.2)  # std of the white noise on each force axis
     torque_noise_nm: tuple[float, float] = (0.002, 0.008)
     force_bias_n: float = 0.3  # std of the constant per-run offset of each axis (not tared in the file)

@@ -54,14 +54,16 @@ def import_mujoco():
 def renderer(model, px: int):
     """A ``mujoco.Renderer`` of ``px`` x ``px`` pixels, or one SimError line saying what to install."""
     mujoco = import_mujoco()
-    if os.environ.get("MUJOCO_GL") is None:
-        raise SimError(f"no headless OpenGL library found for rendering the wrist camera; {HINT}")
     try:
         return mujoco.Renderer(model, height=px, width=px)
     except Exception as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise SimError(f"cannot create an offscreen OpenGL context with MUJOCO_GL="
-                       f"{os.environ.get('MUJOCO_GL')!r} ({first}); {HINT}") from None
+        backend = os.environ.get("MUJOCO_GL")
+        if backend is None:
+            raise SimError(f"no headless OpenGL backend for the wrist camera ({first}); {HINT}, or set "
+                           f"MUJOCO_GL before anything imports mujoco") from None
+        raise SimError(f"cannot create an offscreen OpenGL context with MUJOCO_GL={backend!r} ({first}); "
+                       f"{HINT}") from None
 
 
 def check_rendering(px: int = 16) -> str:

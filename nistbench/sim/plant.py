@@ -13,7 +13,7 @@ import numpy as np
 
 from nistbench.sim import gl
 from nistbench.sim.policy import Command
-from nistbench.sim.scene import EE_MASS_KG, Gains, build_mjcf
+from nistbench.sim.scene import EE_MASS_KG, HIDDEN_GROUP, Gains, build_mjcf
 from nistbench.sim.tasks import TaskSpec
 from nistbench.sim.truth import Geometry, footprint_checks
 
@@ -45,14 +45,19 @@ class Plant:
         name = lambda kind, n: mujoco.mj_name2id(m, kind, n)  # noqa: E731
         self.mount = name(mujoco.mjtObj.mjOBJ_BODY, "mount")
         self.ee = name(mujoco.mjtObj.mjOBJ_BODY, "ee")
-        self.part_body = name(mujoco.mjtObj.mjOBJ_BODY, "part")
-        self.part_geom = name(mujoco.mjtObj.mjOBJ_GEOM, "part")
-        self.tip_site = name(mujoco.mjtObj.mjOBJ_SITE, "tip")
-        self.grip = name(mujoco.mjtObj.mjOBJ_EQUALITY, "grip")
+        self.held = name(mujoco.mjtObj.mjOBJ_BODY, "held")
+        self.loose = name(mujoco.mjtObj.mjOBJ_BODY, "loose")
+        self.held_geom = name(mujoco.mjtObj.mjOBJ_GEOM, "part")
+        self.loose_geom = name(mujoco.mjtObj.mjOBJ_GEOM, "loose")
+        self.held_tip = name(mujoco.mjtObj.mjOBJ_SITE, "tip")
+        self.loose_tip = name(mujoco.mjtObj.mjOBJ_SITE, "loose_tip")
         self.camera = name(mujoco.mjtObj.mjOBJ_CAMERA, "wrist")
         self.mount_geoms = np.flatnonzero(m.geom_bodyid == self.mount)
-        self.part_qpos = m.jnt_qposadr[m.body_jntadr[self.part_body]]
-        self.part_dof = m.jnt_dofadr[m.body_jntadr[self.part_body]]
+        self.loose_qpos = m.jnt_qposadr[m.body_jntadr[self.loose]]
+        self.loose_dof = m.jnt_dofadr[m.body_jntadr[self.loose]]
+        self._held_defaults = (m.body_mass[self.held].copy(), m.body_inertia[self.held].copy(),
+                               int(m.geom_contype[self.held_geom]), int(m.geom_conaffinity[self.held_geom]))
+        self.gripped = True
         self._force_adr = m.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, "F")]
         self._torque_adr = m.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, "T")]
         self._gains: Gains | None = None
@@ -67,24 +72,35 @@ class Plant:
         mj.mj_resetData(m, d)
         m.body_pos[self.mount] = hole
         m.geom_friction[self.mount_geoms, 0] = friction
-        m.geom_friction[self.part_geom, 0] = friction
+        m.geom_friction[[self.held_geom, self.loose_geom], 0] = friction
+        mass, inertia, contype, conaffinity = self._held_defaults
+        m.body_mass[self.held], m.body_inertia[self.held] = mass, inertia
+        m.geom_contype[self.held_geom], m.geom_conaffinity[self.held_geom] = contype, conaffinity
+        m.geom_group[self.held_geom], m.geom_group[self.loose_geom] = 0, HIDDEN_GROUP
+        self.gripped = True
         d.qpos[0:3] = start
         d.qpos[3:6] = 0.0
-        q = self.part_qpos
-        d.qpos[q:q + 3] = start + np.array([0, 0, self.spec.length / 2])
-        d.qpos[q + 3:q + 7] = (1, 0, 0, 0)
-        d.eq_active[self.grip] = 1
         self._gains = None
         self.apply(Command(start.copy(), np.zeros(3), np.zeros(3), Gains()))
         mj.mj_forward(m, d)
 
     def release(self) -> None:
-        """Open the gripper: the part drops."""
-        self.data.eq_active[self.grip] = 0
-
-    @property
-    def gripped(self) -> bool:
-        return bool(self.data.eq_active[self.grip])
+        """The gripper lets go: the held part becomes the free ``loose`` body, same pose and velocity."""
+        if not self.gripped:
+            return
+        mj, m, d = self.mujoco, self.model, self.data
+        velocity = np.zeros(6)  # angular, linear (world frame, at the body's origin)
+        mj.mj_objectVelocity(m, d, mj.mjtObj.mjOBJ_BODY, self.held, velocity, 0)
+        q, v = self.loose_qpos, self.loose_dof
+        d.qpos[q:q + 3] = d.xpos[self.held]
+        d.qpos[q + 3:q + 7] = d.xquat[self.held]
+        d.qvel[v:v + 3] = velocity[3:]
+        d.qvel[v + 3:v + 6] = d.xmat[self.held].reshape(3, 3).T @ velocity[:3]  # free joint: local angular
+        m.body_mass[self.held], m.body_inertia[self.held] = 0.0, 0.0
+        m.geom_contype[self.held_geom] = m.geom_conaffinity[self.held_geom] = 0
+        m.geom_group[self.held_geom], m.geom_group[self.loose_geom] = HIDDEN_GROUP, 0
+        self.gripped = False
+        mj.mj_forward(m, d)
 
     # --- control -----------------------------------------------------------------------------------------
 
@@ -131,21 +147,24 @@ class Plant:
         """Total normal force of the contacts on the part (N)."""
         mj, m, d = self.mujoco, self.model, self.data
         total = 0.0
+        part = self.held_geom if self.gripped else self.loose_geom
         for i in range(d.ncon):
             c = d.contact[i]
-            if c.geom1 == self.part_geom or c.geom2 == self.part_geom:
+            if part in (c.geom1, c.geom2):
                 mj.mj_contactForce(m, d, i, self._force6)
                 total += self._force6[0]
         return float(total)
 
     def geometry(self) -> Geometry:
         d = self.data
-        tip = d.site_xpos[self.tip_site]
+        body, site = (self.held, self.held_tip) if self.gripped else (self.loose, self.loose_tip)
+        tip = d.site_xpos[site]
         hole = d.xpos[self.mount]
         lateral, in_opening, on_mount = footprint_checks(self.spec, tip, hole)
-        axis_z = d.xmat[self.part_body].reshape(3, 3)[2, 2]
-        v = d.qvel[self.part_dof:self.part_dof + 3]  # free joint: linear velocity of the body origin, world
-        return Geometry(depth=float(hole[2] - tip[2]), lateral=lateral, tip_vz=float(v[2]),
+        axis_z = d.xmat[body].reshape(3, 3)[2, 2]
+        velocity = np.zeros(6)
+        self.mujoco.mj_objectVelocity(self.model, d, self.mujoco.mjtObj.mjOBJ_SITE, site, velocity, 0)
+        return Geometry(depth=float(hole[2] - tip[2]), lateral=lateral, tip_vz=float(velocity[5]),
                         contact_force=self.contact_force(), in_opening=in_opening, on_mount=on_mount,
                         gripped=self.gripped, tilt=float(math.acos(min(1.0, max(-1.0, axis_z)))))
 

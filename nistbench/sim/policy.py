@@ -35,7 +35,7 @@ class PolicyConfig:
     search_freq_hz: float = 0.3
     search_ratio: float = 1.2  # y frequency / x frequency (randomized per run)
     search_phase_rad: float = 0.0  # (randomized per run)
-    drop_threshold_m: float = 0.0008  # Search ends when the tip falls this far below the contact height
+    drop_threshold_m: float = 0.0005  # Search ends when the tip falls this far below the contact height
     search_limit_s: float = 25.0
     insert_speed_mps: float = 0.004
     insert_extra_m: float = 0.002  # Insert's target: the nominal depth plus this, below the contact height

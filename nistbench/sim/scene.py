@@ -1,9 +1,13 @@
 """MJCF of one task's scene: the board, the raised mount with its chamfered hole, the floating end-effector with
-its wrist force/torque sensor and camera, and the part held by a releasable weld.
+its wrist force/torque sensor and camera, and the part, held rigidly by the gripper until it lets go.
 
 Frames: the world is the recording's ``board`` frame (origin at the nominal hole centre on the mount's top
 surface, z up). The end-effector body's origin is the tool centre point, the nominal tip of the held part; the
-wrist (force/torque sensor, flange) sits one part length above it. Contact settings come from
+wrist (force/torque sensor, flange) sits one part length above it. The held part is a body fixed to the wrist
+(the grasp is rigid; the compliance is the arm's impedance); when the gripper lets go, the plant hands its pose and
+velocity to an identical free body, ``loose``, parked off-camera until then. (A weld equality was tried first: its
+rotational stiffness scales with the part's tiny inertia, about 3 Nm/rad here, so friction tilted the part 20
+mrad in the grasp.) Contact settings come from
 ../shared/NOTES.md: stiff, damped contacts (solref 0.002 1, solimp 0.99 0.999 0.0001), elliptic cones with
 impratio 10 and noslip iterations, which keep 0.1 mm clearances stable without multi-CCD.
 """
@@ -95,6 +99,8 @@ class Gains:
 
 EE_MASS_KG = 0.5
 WRIST_MASS_KG = 0.05  # below the force/torque sensor (gripper): the sensor reads its weight with the part's
+HIDDEN_GROUP = 5  # geom group the renderer does not draw (the part not in play)
+PARKED = (0.25, 0.25, FLOOR_Z + 0.025)  # where the loose part waits, standing on the board, out of the camera's view
 
 
 def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
@@ -105,10 +111,9 @@ def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
     g.box((0, 0, (riser_top + riser_bottom) / 2), (mx, my, (riser_top - riser_bottom) / 2), material="riser")
     half_len = spec.length / 2
     if spec.shape == "round":
-        part = f'<geom name="part" type="cylinder" size="{spec.part[0] / 2:.7g} {half_len:.7g}" material="part"/>'
+        shape = f'type="cylinder" size="{spec.part[0] / 2:.7g} {half_len:.7g}"'
     else:
-        part = (f'<geom name="part" type="box" size="{spec.part[0] / 2:.7g} {spec.part[1] / 2:.7g} '
-                f'{half_len:.7g}" material="part"/>')
+        shape = f'type="box" size="{spec.part[0] / 2:.7g} {spec.part[1] / 2:.7g} {half_len:.7g}"'
     mount_geoms = "\n      ".join(g.lines)
     rgba = _f((*spec.color, 1))
     return f"""<mujoco model="nistbench-{spec.name}">
@@ -147,16 +152,20 @@ def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
       <body name="wrist" pos="0 0 {spec.length:.7g}" gravcomp="1">
         <inertial pos="0 0 0" mass="{WRIST_MASS_KG}" diaginertia="1e-5 1e-5 1e-5"/>
         <site name="ft"/>
+        <body name="held" pos="0 0 {-half_len:.7g}">
+          <inertial pos="0 0 0" mass="{spec.mass_kg:.7g}" diaginertia="{_f(_part_inertia(spec))}"/>
+          <geom name="part" {shape} material="part"/>
+          <site name="tip" pos="0 0 {-half_len:.7g}"/>
+        </body>
       </body>
     </body>
-    <body name="part" pos="0 0 {half_len:.7g}">
+    <body name="loose" pos="{_f(PARKED)}">
       <freejoint/>
       <inertial pos="0 0 0" mass="{spec.mass_kg:.7g}" diaginertia="{_f(_part_inertia(spec))}"/>
-      {part}
-      <site name="tip" pos="0 0 {-half_len:.7g}"/>
+      <geom name="loose" {shape} material="part" group="{HIDDEN_GROUP}"/>
+      <site name="loose_tip" pos="0 0 {-half_len:.7g}"/>
     </body>
   </worldbody>
-  <equality><weld name="grip" body1="wrist" body2="part" solref="0.002 1"/></equality>
   <actuator>
     <position name="px" joint="x" kp="1"/><position name="py" joint="y" kp="1"/><position name="pz" joint="z" kp="1"/>
     <position name="prx" joint="rx" kp="1" ctrlrange="-1 1"/><position name="pry" joint="ry" kp="1" ctrlrange="-1 1"/>

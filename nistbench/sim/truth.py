@@ -10,8 +10,8 @@ first match wins (docs/simulator.md has the table):
    pressed part into the chamfer, before Insert pushes it in). This holds whether or not the gripper holds it.
 2. FALLEN: the part is out of the gripper, or its tip is more than ``fall_depth`` below the surface outside the
    opening (it went past the mount's edge).
-3. Touching the surface (on the mount, with a contact force above ``contact_force``, or, outside the opening,
-   the tip within ``surface_gap`` of the surface): SEARCHING once the Search primitive has run, ONSURFACE before; a frame that follows FREE is
+3. On the surface (on the mount, with a contact force above ``contact_force``, or the tip within
+   ``surface_gap`` of the surface; over the opening, at or below the surface, i.e. on the chamfer): SEARCHING once the Search primitive has run, ONSURFACE before; a frame that follows FREE is
    ONSURFACE, as the domain's transitions require.
 4. FREE otherwise.
 
@@ -104,25 +104,28 @@ class TruthTracker:
                 state = "ALIGNED"
         elif not g.gripped or g.depth > c.fall_depth_m:  # below the surface outside the opening: off the mount
             state = "FALLEN"
-        elif g.on_mount and (g.contact_force > c.contact_force_n or (g.depth > -c.surface_gap_m and not g.in_opening)):
+        elif g.on_mount and (g.contact_force > c.contact_force_n
+                             or g.depth > (0.0 if g.in_opening else -c.surface_gap_m)):
             if self.state in (None, "FREE") or not self.searched:
                 state = "ONSURFACE"
             else:
                 state = "SEARCHING"
         else:
             state = "FREE"
-        state = self._bridge(state)
+        state = self._bridge(state, g)
         self.state = state
         return state, self.predicates(state, g)
 
-    def _bridge(self, state: str) -> str:
+    def _bridge(self, state: str, g: Geometry) -> str:
         """Frames are 100 ms apart: a part that drops from SEARCHING straight past the ALIGNED band went through
         ALIGNED between two frames. Report the state in between (one frame late) when the domain does not
         allow the jump and exactly one state bridges it; count the jumps nothing bridges."""
         prev = self.state
         if prev is None or state == prev or state in self.domain.state(prev).next:
             return state
-        bridges = [s for s in self.domain.state(prev).next if state in self.domain.state(s).next]
+        fallen_possible = not g.gripped or not g.on_mount  # FALLEN bridges only a part that can have fallen
+        bridges = [s for s in self.domain.state(prev).next if state in self.domain.state(s).next
+                   and (s != "FALLEN" or fallen_possible)]
         if len(bridges) == 1:
             self.bridged += 1
             return bridges[0]

@@ -1,0 +1,81 @@
+"""Simulator throughput: simulated seconds per wall second, with and without recording and images.
+
+    python benchmarks/sim_throughput.py            # 2 runs of each of the 8 tasks per variant
+    python benchmarks/sim_throughput.py --quick    # 1 run of 3 tasks per variant
+
+Every variant simulates the same runs (same tasks and seeds, so the same physics) in this process, one after
+another; the baseline is the physics and policy alone (no file, no rendering). Ratios are wall time over the
+baseline's. The 120-run dataset itself is timed with the real command (docs/simulator.md):
+
+    time nistbench record --tasks all --runs-per-task 15 --out data/nist-sim-v1 --jobs 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from nistbench.sim import gl
+from nistbench.sim.config import SimConfig
+from nistbench.sim.dataset import SEED_STRIDE
+from nistbench.sim.run import simulate_run
+from nistbench.sim.tasks import TASKS
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=2, help="runs per task and variant")
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    tasks = ["round-12mm", "rect-8x7mm", "usb"] if args.quick else list(TASKS)
+    runs = 1 if args.quick else args.runs
+    order = list(TASKS)
+    cells = [(t, 7 * SEED_STRIDE + SEED_STRIDE * order.index(t) + k) for t in tasks for k in range(runs)]
+    variants = [
+        ("physics only (baseline)", None, False, 128),
+        ("recorded, no images", "file", False, 128),
+        ("recorded, 128 px at 10 Hz", "file", True, 128),
+        ("recorded, 500 px at 10 Hz", "file", True, 500),
+    ]
+    mujoco = gl.import_mujoco()  # chooses the headless GL backend before mujoco is imported
+    print(f"{platform.node()} {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
+          f"mujoco {mujoco.__version__}; {len(cells)} runs per variant ({', '.join(tasks)}), one process")
+    for t, seed in cells[:3]:  # warm up: build each task's plant and renderer outside the timing
+        simulate_run(None, run_id="w", task=t, seed=seed, render=False)
+    results = []
+    base_wall = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, mode, render, px in variants:
+            config = dataclasses.replace(SimConfig(), image_px=px)
+            wall = sim = 0.0
+            sizes = []
+            for i, (t, seed) in enumerate(cells):
+                path = Path(tmp) / f"{i}.mcap" if mode else None
+                t0 = time.perf_counter()
+                r = simulate_run(path, run_id=f"r{i}", task=t, seed=seed, config=config, render=render,
+                                 overwrite=True)
+                wall += time.perf_counter() - t0
+                sim += r.duration_s
+                if path is not None:
+                    sizes.append(path.stat().st_size)
+                    path.unlink()
+            base_wall = base_wall or wall
+            results.append((name, sim, wall, sizes))
+    print()
+    print("| variant | simulated s | wall s | sim s / wall s | time / baseline | MB per run (mean) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, sim, wall, sizes in results:
+        mb = f"{statistics.mean(sizes) / 1e6:.2f}" if sizes else "-"
+        print(f"| {name} | {sim:.1f} | {wall:.1f} | {sim / wall:.1f} | {wall / base_wall:.2f}x | {mb} |")
+    mean_run = results[0][1] / len(cells)
+    print(f"\nmean simulated run: {mean_run:.1f} s; at the 128 px rate, 120 such runs take "
+          f"{120 * mean_run / (results[2][1] / results[2][2]) / 60:.1f} min on one core")
+
+
+if __name__ == "__main__":
+    main()
