@@ -23,15 +23,15 @@ sim:
   image_rate_hz: 10
   image_px: 128
   jpeg_quality: 90
-  max_duration_s: 40.0
+  max_duration_s: 45.0
   policy:
     approach_height_m: 0.012
-    prepare_speed_mps: 0.015
+    prepare_speed_mps: 0.01
     prepare_tolerance_m: 0.0005
     prepare_limit_s: 6.0
-    contact_speed_mps: 0.005
+    contact_speed_mps: 0.004
     contact_force_n: 1.5
-    settle_s: 1.0
+    settle_s: 1.5
     contact_limit_s: 6.0
     press_force_n: 4.0
     search_amplitude_m: 0.002
@@ -41,12 +41,12 @@ sim:
     search_phase_rad: 0.0
     drop_threshold_m: 0.0005
     search_limit_s: 25.0
-    insert_speed_mps: 0.004
+    insert_speed_mps: 0.0025
     insert_extra_m: 0.002
     stall_speed_mps: 0.0005
     stall_s: 0.5
-    insert_limit_s: 6.0
-    hold_s: 2.0
+    insert_limit_s: 8.0
+    hold_s: 3.0
     free_gains:
       k_xy: 1500.0
       k_z: 1500.0
@@ -70,7 +70,7 @@ sim:
     start_offset_m: 0.005
     start_height_m:
     - 0.025
-    - 0.035
+    - 0.045
     press_force_n:
     - 3.0
     - 5.0

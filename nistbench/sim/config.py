@@ -21,7 +21,7 @@ class RandomizationConfig:
     hole_offset_m: float = 0.002  # true hole position, +- on every axis, around the nominal one
     friction: tuple[float, float] = (0.3, 0.6)
     start_offset_m: float = 0.005  # start above the hole, +- in x and y ...
-    start_height_m: tuple[float, float] = (0.025, 0.035)  # ... at this height
+    start_height_m: tuple[float, float] = (0.025, 0.045)  # ... at this height
     press_force_n: tuple[float, float] = (3.0, 5.0)
     search_ratio: tuple[float, float] = (1.1, 1.3)
     search_growth_mps: tuple[float, float] = (0.0002, 0.0008)
@@ -44,7 +44,7 @@ class SimConfig:
     image_rate_hz: int = 10  # camera frames and ground truth
     image_px: int = 128
     jpeg_quality: int = 90
-    max_duration_s: float = 40.0
+    max_duration_s: float = 45.0
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     truth: TruthConfig = field(default_factory=TruthConfig)

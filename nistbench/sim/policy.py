@@ -22,12 +22,12 @@ class PolicyConfig:
     """Thresholds and limits of the open-loop policy (SI units). These are also the Manual estimator's."""
 
     approach_height_m: float = 0.012  # Prepare: tip this high above the nominal surface, over the nominal hole
-    prepare_speed_mps: float = 0.015
+    prepare_speed_mps: float = 0.01
     prepare_tolerance_m: float = 0.0005
     prepare_limit_s: float = 6.0
-    contact_speed_mps: float = 0.005  # MakeContact: descend at this speed ...
+    contact_speed_mps: float = 0.004  # MakeContact: descend at this speed ...
     contact_force_n: float = 1.5  # ... until the tared axial force exceeds this
-    settle_s: float = 1.0  # then hold the press force this long before searching
+    settle_s: float = 1.5  # then hold the press force this long before searching
     contact_limit_s: float = 6.0
     press_force_n: float = 4.0  # Search and Insert press down with this force (randomized per run)
     search_amplitude_m: float = 0.002  # Lissajous amplitude at the start of the search ...
@@ -37,12 +37,12 @@ class PolicyConfig:
     search_phase_rad: float = 0.0  # (randomized per run)
     drop_threshold_m: float = 0.0005  # Search ends when the tip falls this far below the contact height
     search_limit_s: float = 25.0
-    insert_speed_mps: float = 0.004
+    insert_speed_mps: float = 0.0025
     insert_extra_m: float = 0.002  # Insert's target: the nominal depth plus this, below the contact height
     stall_speed_mps: float = 0.0005  # Insert ends when the tip has moved no faster than this on average ...
     stall_s: float = 0.5  # ... for this long after reaching its target
-    insert_limit_s: float = 6.0
-    hold_s: float = 2.0  # the run records this long after the last primitive
+    insert_limit_s: float = 8.0
+    hold_s: float = 3.0  # the run records this long after the last primitive
     free_gains: Gains = field(default_factory=lambda: Gains(k_xy=1500.0, k_z=1500.0))
     search_gains: Gains = field(default_factory=lambda: Gains(k_xy=3000.0, k_z=2500.0))
     insert_gains: Gains = field(default_factory=lambda: Gains(k_xy=600.0, k_z=1000.0))
