@@ -123,8 +123,8 @@ def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="256" height="256" rgb1=".26 .30 .28" rgb2=".22 .26 .24"/>
     <material name="board" texture="grid" texrepeat="40 40" reflectance="0"/>
-    <material name="mount" rgba=".62 .64 .68 1" specular=".3"/>
-    <material name="riser" rgba=".40 .42 .46 1"/>
+    <material name="mount" rgba=".62 .64 .68 1" specular=".2"/>
+    <material name="riser" rgba=".40 .42 .46 1" specular="0.05"/>
     <material name="part" rgba="{rgba}" specular=".5"/>
   </asset>
   <default>
@@ -151,11 +151,11 @@ def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
             contype="0" conaffinity="0" mass="0"/>
       <body name="wrist" pos="0 0 {spec.length:.7g}" gravcomp="1">
         <inertial pos="0 0 0" mass="{WRIST_MASS_KG}" diaginertia="1e-5 1e-5 1e-5"/>
-        <site name="ft"/>
+        <site name="ft" group="{HIDDEN_GROUP}"/>
         <body name="held" pos="0 0 {-half_len:.7g}">
           <inertial pos="0 0 0" mass="{spec.mass_kg:.7g}" diaginertia="{_f(_part_inertia(spec))}"/>
           <geom name="part" {shape} material="part"/>
-          <site name="tip" pos="0 0 {-half_len:.7g}"/>
+          <site name="tip" pos="0 0 {-half_len:.7g}" group="{HIDDEN_GROUP}"/>
         </body>
       </body>
     </body>
@@ -163,7 +163,7 @@ def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
       <freejoint/>
       <inertial pos="0 0 0" mass="{spec.mass_kg:.7g}" diaginertia="{_f(_part_inertia(spec))}"/>
       <geom name="loose" {shape} material="part" group="{HIDDEN_GROUP}"/>
-      <site name="loose_tip" pos="0 0 {-half_len:.7g}"/>
+      <site name="loose_tip" pos="0 0 {-half_len:.7g}" group="{HIDDEN_GROUP}"/>
     </body>
   </worldbody>
   <actuator>
