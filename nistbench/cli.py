@@ -82,6 +82,9 @@ def record(
                     seed, overwrite)
     except NistbenchError as exc:
         _fail(exc)
+    except KeyboardInterrupt:
+        err.print(f"interrupted: finished runs in {out_dir} are kept; the same command resumes", highlight=False)
+        raise typer.Exit(130) from None
 
 
 def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
@@ -97,10 +100,7 @@ def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_
     sim_changes = {k: v for k, v in (("image_px", image_px), ("image_rate_hz", image_rate),
                                      ("signal_rate_hz", signal_rate)) if v is not None}
     if sim_changes:
-        try:
-            d = d.replace(sim=dataclasses.replace(d.sim, **sim_changes))
-        except TypeError as exc:  # pragma: no cover - options are typed
-            raise NistbenchError(str(exc)) from None
+        d = d.replace(sim=dataclasses.replace(d.sim, **sim_changes))
     changes = {k: v for k, v in (("runs_per_task", runs_per_task), ("seed", seed)) if v is not None}
     if tasks is not None:
         changes["tasks"] = tuple(simds.resolve_tasks(tasks))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
@@ -89,7 +90,7 @@ def test_a_folder_of_another_definition_is_refused_and_left_alone(quick_dataset,
     out = tmp_path / "copy"
     shutil.copytree(src, out)
     before = {p: p.read_bytes() for p in (out / "runs").glob("*.mcap")}
-    other = quick(DatasetDefinition()).replace(sim=quick(DatasetDefinition()).sim.__class__(image_px=32))
+    other = quick(DatasetDefinition()).replace(sim=dataclasses.replace(quick(DatasetDefinition()).sim, image_px=32))
     with pytest.raises(SimError, match=r"another dataset definition \(differs in: sim.image_px"):
         record_dataset(out, other)
     result = runner.invoke(app, ["record", "--out", str(out), "--quick", "--image-px", "32"])
@@ -136,3 +137,15 @@ def test_record_cli_prints_outcomes_per_task(tmp_path):
     assert result.exit_code == 0, result.output
     assert "outcomes per task" in result.output and "dsub" in result.output and "round-16mm" in result.output
     assert "wrote 2 run(s)" in result.output
+
+
+def test_overwrite_rerecords_with_new_settings_only_if_no_old_run_is_left(tmp_path):
+    base = quick(DatasetDefinition()).replace(tasks=("usb", "dsub"))
+    out = tmp_path / "d"
+    record_dataset(out, base)
+    small = base.replace(sim=dataclasses.replace(base.sim, image_px=32))
+    with pytest.raises(SimError, match="would not replace \\(dsub-000\\)"):
+        record_dataset(out, small.replace(tasks=("usb",)), overwrite=True)
+    record_dataset(out, small, overwrite=True)
+    assert read_run(out / "runs/usb-000.mcap").image(0).shape == (32, 32, 3)
+    assert DatasetDefinition.load(out / DEFINITION_FILE).sim.image_px == 32

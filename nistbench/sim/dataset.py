@@ -116,19 +116,30 @@ def _differences(a, b, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix[:-1]} ({a!r} here, {b!r} requested)"]
 
 
-def _check_folder(out_dir: Path, definition: DatasetDefinition) -> DatasetDefinition:
-    """The definition to store in ``out_dir``: refuses a folder of another definition, merges task lists."""
+def _check_folder(out_dir: Path, definition: DatasetDefinition, *, overwrite: bool) -> DatasetDefinition:
+    """The definition to store in ``out_dir``. A folder of other settings is refused, unless ``overwrite`` and
+    every run in it is one this definition rewrites. Otherwise the stored definition covers the runs already
+    there and the new ones (tasks merged, the larger run count)."""
     stored_path = out_dir / DEFINITION_FILE
+    present = {p.name.split(".mcap")[0] for p in (out_dir / "runs").glob("*.mcap*")}
     if not stored_path.exists():
-        if any((out_dir / "runs").glob("*.mcap")):
+        if present and not overwrite:
             raise SimError(f"{out_dir} holds runs without a {DEFINITION_FILE} (not a simulated dataset, or "
                            f"recorded by another source); choose another --out")
         return definition
     stored = DatasetDefinition.load(stored_path)
     diff = _differences(stored.recording_key(), definition.recording_key())
     if diff:
-        raise SimError(f"{out_dir} holds runs of another dataset definition (differs in: {'; '.join(diff[:4])}"
-                       f"{'; ...' if len(diff) > 4 else ''}); choose another --out, or --overwrite to replace them")
+        leftover = sorted(present - {run_id for run_id, _, _ in definition.runs()})
+        if not overwrite:
+            raise SimError(f"{out_dir} holds runs of another dataset definition (differs in: "
+                           f"{'; '.join(diff[:4])}{'; ...' if len(diff) > 4 else ''}); choose another --out, or "
+                           f"--overwrite to record these runs again with the new settings")
+        if leftover:
+            raise SimError(f"{out_dir} holds runs of another dataset definition that --overwrite would not "
+                           f"replace ({', '.join(leftover[:5])}{', ...' if len(leftover) > 5 else ''}); choose "
+                           f"another --out")
+        return definition
     tasks = tuple(dict.fromkeys(stored.tasks + definition.tasks))
     return definition.replace(name=stored.name, tasks=tasks,
                               runs_per_task=max(stored.runs_per_task, definition.runs_per_task))
@@ -188,10 +199,9 @@ def record_dataset(out_dir: str | Path, definition: DatasetDefinition, *, jobs: 
     out_dir = Path(out_dir)
     if jobs < 1:
         raise SimError(f"--jobs must be at least 1, got {jobs}")
-    if not overwrite:
-        definition = _check_folder(out_dir, definition)
+    stored = _check_folder(out_dir, definition, overwrite=overwrite)
     gl.check_rendering()  # a missing GL backend fails here, before any run starts
-    _write_definition(out_dir, definition)
+    _write_definition(out_dir, stored)
     todo, kept = [], []
     for run_id, task, seed in definition.runs():
         path = run_path(out_dir, run_id)
