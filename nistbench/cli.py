@@ -93,6 +93,7 @@ def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_
 
     from nistbench.dataset import Dataset
     from nistbench.sim import dataset as simds
+    from nistbench.sim.tasks import resolve_tasks
 
     d = simds.DatasetDefinition.load(definition_path) if definition_path else simds.DatasetDefinition()
     if quick:
@@ -103,7 +104,7 @@ def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_
         d = d.replace(sim=dataclasses.replace(d.sim, **sim_changes))
     changes = {k: v for k, v in (("runs_per_task", runs_per_task), ("seed", seed)) if v is not None}
     if tasks is not None:
-        changes["tasks"] = tuple(simds.resolve_tasks(tasks))
+        changes["tasks"] = tuple(resolve_tasks(tasks))
     d = d.replace(**changes)
     summary = simds.record_dataset(out_dir, d, jobs=jobs, overwrite=overwrite, progress=True)
     dataset = Dataset.open(out_dir)
@@ -114,6 +115,10 @@ def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_
         table.add_row(task, str(sum(row.values())), str(row.get("fully inserted", 0)),
                       *(str(row.get(r, 0)) for r in simds.FAILURE_REASONS))
     out.print(table)
+    jumps = sum(r["truth_jumps"] for r in summary.written)
+    if jumps:
+        err.print(f"[yellow]warning:[/] {jumps} ground-truth transition(s) the domain does not allow "
+                  f"(see docs/simulator.md, ground truth)", highlight=False)
     wall = sum(r["wall_s"] for r in summary.written)
     sim_s = sum(r["duration_s"] for r in summary.written)
     speed = f", {sim_s / wall:.1f} simulated s per worker-second" if wall > 0 else ""

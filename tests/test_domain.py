@@ -36,8 +36,8 @@ def line_of(text, needle):
 @pytest.mark.parametrize("old,new,needle,message", [
     ("      visual-fallen: false\n  ONSURFACE:", "      visual-falen: false\n  ONSURFACE:", "visual-falen",
      "unknown predicate 'visual-falen'"),
-    ("    actions: [Search]\n", "    actions: [Serch]\n", "[Serch]", "unknown action 'Serch'"),
-    ("    actions: [Search]\n", "    actions: [MakeContact]\n", "  SEARCHING:",
+    ("    actions: [Search, Insert]\n", "    actions: [Serch, Insert]\n", "[Serch", "unknown action 'Serch'"),
+    ("    actions: [Search, Insert]\n", "    actions: [MakeContact, Search]\n", "  SEARCHING:",
      "ONSURFACE and SEARCHING have identical predicate values and actions"),
     ("      motion-force-dropping: true\n", "      motion-force-dropping: maybe\n", "maybe",
      "must be true, false or null"),

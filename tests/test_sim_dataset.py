@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -149,3 +152,41 @@ def test_overwrite_rerecords_with_new_settings_only_if_no_old_run_is_left(tmp_pa
     record_dataset(out, small, overwrite=True)
     assert read_run(out / "runs/usb-000.mcap").image(0).shape == (32, 32, 3)
     assert DatasetDefinition.load(out / DEFINITION_FILE).sim.image_px == 32
+
+
+@pytest.mark.parametrize("text, message", [
+    ("tasks:\n", "tasks must be 'all' or a list"),
+    ("sim: abc\n", "sim must be a mapping"),
+    ("sim: {randomization: [1]}\n", "invalid simulation setting"),
+    ("sim: {image_rate_hz: 2000}\n", "above the physics rate"),
+    ("runs_per_task: many\n", "runs_per_task must be an integer"),
+    ("colour: red\n", "unknown key(s) colour"),
+    ("tasks: [round-12mm\n", "not valid YAML"),
+])
+def test_a_bad_definition_file_is_one_line(tmp_path, text, message):
+    path = tmp_path / "d.yaml"
+    path.write_text(text)
+    with pytest.raises(SimError, match=re.escape(message)):
+        DatasetDefinition.load(path)
+    result = runner.invoke(app, ["record", "--definition", str(path), "--out", str(tmp_path / "x")])
+    assert result.exit_code == 2 and result.output.count("\n") == 1, result.output
+
+
+def test_ctrl_c_stops_the_workers_and_keeps_finished_runs(tmp_path):
+    out = tmp_path / "d"
+    cmd = [sys.executable, "-m", "nistbench.cli", "record", "--out", str(out), "--quick", "--jobs", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "RERUN_ANALYTICS": "false"})
+    deadline = time.monotonic() + 120
+    while not list((out / "runs").glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=30)  # stops now: no queued run is started after Ctrl-C
+    assert proc.returncode == 130, stderr
+    assert "interrupted" in stderr and "Traceback" not in stderr
+    finished = {p.name: p.read_bytes() for p in (out / "runs").glob("*.mcap")}
+    assert 1 <= len(finished) < 8
+    summary = record_dataset(out, quick(DatasetDefinition()), jobs=2)
+    assert len(summary.kept) == len(finished) and len(summary.written) == 8 - len(finished)
+    assert not list((out / "runs").glob("*.partial"))
+    assert all((out / "runs" / name).read_bytes() == data for name, data in finished.items())

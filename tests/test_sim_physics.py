@@ -52,6 +52,21 @@ def test_peg_rests_on_the_surface_and_the_sensor_reads_the_press_force(rect, dom
     assert state_of(rect, domain, "MakeContact", previous="FREE") == "ONSURFACE"
 
 
+@pytest.mark.parametrize("name, offset", [("round-12mm", 0.0016), ("waterproof", 0.0025), ("round-16mm", 0.004)])
+def test_contact_forces_across_a_round_hole_add_up_to_the_press(name, offset, domain):
+    """A cylinder resting across the round hole's ring of boxes: every contact pushes up, and they sum to the
+    press force the sensor reads (MuJoCo's native CCD got this wrong; the scene uses libccd)."""
+    plant = Plant(task(name), image_px=32)
+    plant.reset(hole=np.zeros(3), friction=0.4, start=np.array([offset, 0.0, 0.003]))
+    hold(plant, [offset, 0, 0.003], 0.0, 0.3)
+    free = plant.sense().force[2]
+    hold(plant, [offset, 0, 0], 3.9, 1.0)
+    g = plant.geometry()
+    assert abs(g.depth) < 1e-4 and not g.in_opening
+    assert g.contact_force == pytest.approx(3.9, abs=0.05)
+    assert plant.sense().force[2] - free == pytest.approx(3.9, abs=0.05)
+
+
 def test_an_aligned_peg_drops_into_the_hole_by_press_over_stiffness(rect, domain):
     rect.reset(hole=np.zeros(3), friction=0.4, start=np.array([0.0, 0.0, 0.003]))
     hold(rect, [0, 0, 0], 3.0, 1.0)

@@ -50,7 +50,7 @@ states:
   FREE:
     description: In free space above the board.
     color: "#9e9e9e"
-    actions: [Prepare, MakeContact]
+    actions: [Prepare, MakeContact, Search]
     next: [ONSURFACE, ALIGNED, FALLEN]  # ALIGNED: the part lands right in the hole's opening
     predicates:
       motion-force-in-contact: false
@@ -65,7 +65,7 @@ states:
   ONSURFACE:
     description: Resting on the mount's surface before the search starts.
     color: "#42a5f5"
-    actions: [MakeContact]
+    actions: [MakeContact, Search]
     next: [SEARCHING, ALIGNED, FREE, FALLEN]
     predicates: &on-surface
       motion-force-in-contact: true
@@ -80,14 +80,14 @@ states:
   SEARCHING:
     description: Sliding over the mount's surface in the search pattern.
     color: "#ffa726"
-    actions: [Search]
+    actions: [Search, Insert]
     next: [ALIGNED, FALLEN, FREE]
     predicates: *on-surface
   ALIGNED:
     description: The tip has dropped slightly into the hole's opening.
     color: "#ab47bc"
-    actions: [Search, Insert]
-    next: [INSERTED, SEARCHING, FALLEN]
+    actions: [MakeContact, Search, Insert]
+    next: [INSERTED, SEARCHING, ONSURFACE, FALLEN]  # ONSURFACE: out of the opening again before the search
     predicates:
       motion-force-in-contact: true
       motion-force-axis-aligned: true
@@ -101,7 +101,7 @@ states:
   INSERTED:
     description: In the hole, not at full depth.
     color: "#66bb6a"
-    actions: [Search, Insert]
+    actions: [MakeContact, Search, Insert]
     next: [FULLYINSERTED, ALIGNED]
     predicates:
       motion-force-in-contact: true
@@ -116,7 +116,7 @@ states:
   FULLYINSERTED:
     description: At the hole's bottom.
     color: "#1b5e20"
-    actions: [Insert]
+    actions: [MakeContact, Search, Insert]
     next: [INSERTED]
     predicates:
       motion-force-in-contact: true

@@ -91,8 +91,8 @@ class SimConfig:
             if "truth" in data:
                 data["truth"] = TruthConfig(**data["truth"])
             return cls(**data)
-        except TypeError as exc:
-            raise SimError(f"invalid simulation setting: {exc}") from None
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise SimError(f"invalid simulation setting ({exc})") from None
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ import concurrent.futures as cf
 import dataclasses
 import multiprocessing
 import os
+import signal
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import yaml
 
 from nistbench.errors import SimError
 from nistbench.sim.config import SimConfig
-from nistbench.sim.tasks import TASKS, resolve_tasks  # noqa: F401 (resolve_tasks: CLI)
+from nistbench.sim.tasks import TASKS, resolve_tasks
 
 DEFINITION_FILE = "definition.yaml"
 # nistbench.sim.run.failure_reason's reasons, with the outcome table's column names
@@ -64,14 +65,24 @@ class DatasetDefinition:
             raise SimError(f"{label}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
         data = dict(data)
         tasks = data.get("tasks", "all")
-        data["tasks"] = tuple(resolve_tasks(tasks if isinstance(tasks, str) else list(tasks)))
+        if not isinstance(tasks, (str, list)) or (isinstance(tasks, list) and not all(isinstance(t, str)
+                                                                                      for t in tasks)):
+            raise SimError(f"{label}: tasks must be 'all' or a list of task names, got {tasks!r}")
+        sim = data.get("sim") or {}
+        if not isinstance(sim, dict):
+            raise SimError(f"{label}: sim must be a mapping of simulation settings, got {sim!r}")
+        for key, kind, what in (("name", str, "a string"), ("description", str, "a string"),
+                                ("runs_per_task", int, "an integer"), ("seed", int, "an integer")):
+            if key in data and (not isinstance(data[key], kind) or isinstance(data[key], bool)):
+                raise SimError(f"{label}: {key} must be {what}, got {data[key]!r}")
         try:
-            data["sim"] = SimConfig.from_dict(data.get("sim") or {})
+            data["tasks"] = tuple(resolve_tasks(tasks))
+            data["sim"] = SimConfig.from_dict(sim)
             return cls(**data)
         except SimError as exc:
             raise SimError(f"{label}: {exc.message}") from None
-        except TypeError as exc:
-            raise SimError(f"{label}: {exc}") from None
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise SimError(f"{label}: invalid setting ({exc})") from None
 
     @classmethod
     def load(cls, path: str | Path) -> DatasetDefinition:
@@ -81,7 +92,10 @@ class DatasetDefinition:
         except FileNotFoundError:
             raise SimError("dataset definition not found", path=path) from None
         except yaml.YAMLError as exc:
-            raise SimError(f"not valid YAML ({exc})", path=path) from None
+            mark = getattr(exc, "problem_mark", None)
+            where = f" at line {mark.line + 1}" if mark is not None else ""
+            raise SimError(f"not valid YAML{where} ({getattr(exc, 'problem', None) or type(exc).__name__})",
+                           path=path) from None
         return cls.from_dict(data, label=str(path))
 
     def recording_key(self) -> dict:
@@ -93,8 +107,9 @@ class DatasetDefinition:
 
 
 def quick(definition: DatasetDefinition) -> DatasetDefinition:
-    """The test scale: one run per task, 64-pixel images."""
-    sim = dataclasses.replace(definition.sim, image_px=64)
+    """The test scale: one short run per task (a 10 s search, 25 s at most), 64-pixel images."""
+    policy = dataclasses.replace(definition.sim.policy, search_limit_s=10.0)
+    sim = dataclasses.replace(definition.sim, image_px=64, max_duration_s=25.0, policy=policy)
     return definition.replace(name=f"{definition.name}-quick", runs_per_task=1, sim=sim)
 
 
@@ -164,8 +179,7 @@ class RecordSummary:
         return sorted(self.written + self.kept, key=lambda r: r["run_id"])
 
 
-def _record_one(out_dir: str, run_id: str, task: str, seed: int, sim: dict, overwrite: bool,
-                definition_name: str) -> dict:
+def _record_one(out_dir: str, run_id: str, task: str, seed: int, sim: dict, overwrite: bool) -> dict:
     """Worker: record one run (its own process when --jobs > 1; plants are reused within the process)."""
     from nistbench.dataset.manifest import run_path
     from nistbench.recording import partial_path
@@ -174,9 +188,15 @@ def _record_one(out_dir: str, run_id: str, task: str, seed: int, sim: dict, over
     path = run_path(out_dir, run_id)
     stale = partial_path(path).exists()  # an interrupted run: recorded again from its seed
     r = simulate_run(path, run_id=run_id, task=task, seed=seed, config=SimConfig.from_dict(sim),
-                     overwrite=overwrite or stale, extra_config={"dataset": definition_name})
+                     overwrite=overwrite or stale)
     return {"run_id": run_id, "task": task, "seed": seed, "outcome": r.outcome, "reason": r.reason,
-            "duration_s": r.duration_s, "wall_s": r.wall_s, "bytes": path.stat().st_size}
+            "duration_s": r.duration_s, "wall_s": r.wall_s, "bytes": path.stat().st_size,
+            "truth_jumps": r.truth_jumps}
+
+
+def _ignore_sigint() -> None:
+    """Workers leave Ctrl-C to the parent, which stops them (a worker's KeyboardInterrupt would be noise)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _kept(path: Path, run_id: str, task: str, seed: int) -> dict:
@@ -185,7 +205,7 @@ def _kept(path: Path, run_id: str, task: str, seed: int) -> dict:
     s = summarize(path)
     return {"run_id": run_id, "task": task, "seed": seed, "outcome": s.info.outcome,
             "reason": s.info.notes or s.info.outcome, "duration_s": s.duration_s, "wall_s": 0.0,
-            "bytes": path.stat().st_size}
+            "bytes": path.stat().st_size, "truth_jumps": 0}
 
 
 def record_dataset(out_dir: str | Path, definition: DatasetDefinition, *, jobs: int = 1, overwrite: bool = False,
@@ -210,23 +230,29 @@ def record_dataset(out_dir: str | Path, definition: DatasetDefinition, *, jobs: 
         else:
             todo.append((run_id, task, seed))
     sim = _plain(definition.sim.to_dict())
-    args = [(str(out_dir), run_id, task, seed, sim, overwrite, definition.name) for run_id, task, seed in todo]
+    args = [(str(out_dir), run_id, task, seed, sim, overwrite) for run_id, task, seed in todo]
     written: list[dict] = []
     if jobs == 1 or len(args) <= 1:
         for a in track(args, f"recording {definition.name}", total=len(args), enabled=progress):
             written.append(_record_one(*a))
     else:
         context = multiprocessing.get_context("spawn")  # no forked GL or recorder threads
-        with cf.ProcessPoolExecutor(max_workers=min(jobs, len(args)), mp_context=context) as pool:
-            futures = [pool.submit(_record_one, *a) for a in args]
-            try:
-                for f in track(cf.as_completed(futures), f"recording {definition.name}", total=len(futures),
-                               enabled=progress):
-                    written.append(f.result())
-            except BaseException:
-                for f in futures:
-                    f.cancel()
-                raise
+        pool = cf.ProcessPoolExecutor(max_workers=min(jobs, len(args)), mp_context=context,
+                                      initializer=_ignore_sigint)
+        futures = [pool.submit(_record_one, *a) for a in args]
+        try:
+            for f in track(cf.as_completed(futures), f"recording {definition.name}", total=len(futures),
+                           enabled=progress):
+                written.append(f.result())
+        except BaseException:
+            # Ctrl-C or a failed run: stop now. Runs in progress are killed and leave a .partial file, which
+            # the next recording redoes; finished runs are complete files and stay.
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                process.terminate()
+            raise
+        pool.shutdown()
     return RecordSummary(written=written, kept=kept)
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes.util
 import os
+import subprocess
 import sys
 
 from nistbench.errors import SimError
@@ -18,16 +19,32 @@ HINT = (f"install the Debian packages {PACKAGES['egl']} (MUJOCO_GL=egl) or {PACK
         f"(MUJOCO_GL=osmesa)")
 
 
-def choose_backend() -> str | None:
-    """The backend MuJoCo will use: ``MUJOCO_GL`` if set, else egl or osmesa, whichever library is present."""
+_LIBRARIES = {"egl": "EGL", "osmesa": "OSMesa"}
+_PROBE = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); "
+          "r = mujoco.Renderer(m, 16, 16); r.update_scene(mujoco.MjData(m)); r.render()")
+
+
+def choose_backend(*, probe: bool = False) -> str | None:
+    """The backend MuJoCo will use: ``MUJOCO_GL`` if set, else egl or osmesa, whichever library is present.
+    With ``probe``, each candidate renders one frame in a subprocess first, so a broken EGL (a library without
+    its Mesa driver) falls back to OSMesa; the choice is kept in ``MUJOCO_GL`` for this process and workers."""
     chosen = os.environ.get("MUJOCO_GL")
     if chosen:
         return chosen
-    if ctypes.util.find_library("EGL"):
-        return "egl"
-    if ctypes.util.find_library("OSMesa"):
-        return "osmesa"
-    return None
+    candidates = [b for b, lib in _LIBRARIES.items() if ctypes.util.find_library(lib)]
+    if not probe or "mujoco" in sys.modules:
+        return candidates[0] if candidates else None
+    for backend in candidates:
+        env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend, "LP_NUM_THREADS": "1"}
+        try:
+            ok = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                                timeout=60).returncode == 0
+        except (OSError, subprocess.TimeoutExpired):
+            ok = False
+        if ok:
+            os.environ["MUJOCO_GL"] = backend
+            return backend
+    return candidates[0] if candidates else None
 
 
 def import_mujoco():
@@ -67,7 +84,9 @@ def renderer(model, px: int):
 
 
 def check_rendering(px: int = 16) -> str:
-    """Render one frame of an empty scene; return the backend name or raise SimError."""
+    """Choose the backend (probing EGL, then OSMesa), render one frame of an empty scene; return the backend
+    name or raise SimError."""
+    choose_backend(probe=True)
     mujoco = import_mujoco()
     model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><light pos='0 0 1'/></worldbody></mujoco>")
     r = renderer(model, px)

@@ -18,7 +18,7 @@ from nistbench.sim.tasks import TaskSpec
 from nistbench.sim.truth import Geometry, footprint_checks
 
 GRAVITY = 9.81
-_TRANSLATION_MASS = EE_MASS_KG + 0.05 + 0.03  # end-effector, wrist, armature: for the damping of the gains
+_TRANSLATION_MASS = EE_MASS_KG + 0.05 + 0.05 + 0.01  # end-effector, wrist, part, joint armature: for K_D
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ class Plant:
         d.ctrl[0:3] = cmd.target
         d.ctrl[3:6] = 0.0
         d.ctrl[6:9] = cmd.force + self._kv * cmd.target_velocity
-        d.ctrl[8] += self.spec.mass_kg * GRAVITY
+        d.ctrl[8] += self.spec.mass_kg * GRAVITY  # the payload model: the robot does not know it dropped the part
 
     def step(self, n: int) -> None:
         self.mujoco.mj_step(self.model, self.data, nstep=n)

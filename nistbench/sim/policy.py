@@ -206,10 +206,14 @@ class Search(Primitive):
         x = A sin(w s + phase), y = A sin(r w s). A ramps up from 0 over the first second, holds the base
         amplitude for one base period, then widens by ``search_growth_mps``."""
         c = config
-        w = 2 * math.pi * c.search_freq_hz
-        a = min(1.0, s) * (c.search_amplitude_m + c.search_growth_mps * max(0.0, s - 1.0 / c.search_freq_hz))
-        return (a * math.sin(w * s + c.search_phase_rad), a * math.sin(c.search_ratio * w * s),
-                a * w * math.cos(w * s + c.search_phase_rad), a * c.search_ratio * w * math.cos(c.search_ratio * w * s))
+        w, r, phase = 2 * math.pi * c.search_freq_hz, c.search_ratio, c.search_phase_rad
+        widening = s > 1.0 / c.search_freq_hz
+        base = c.search_amplitude_m + c.search_growth_mps * max(0.0, s - 1.0 / c.search_freq_hz)
+        ramp = min(1.0, s)
+        a = ramp * base
+        da = (1.0 if s < 1.0 else 0.0) * base + ramp * (c.search_growth_mps if widening else 0.0)
+        sx, sy = math.sin(w * s + phase), math.sin(r * w * s)
+        return (a * sx, a * sy, da * sx + a * w * math.cos(w * s + phase), da * sy + a * r * w * math.cos(r * w * s))
 
     def command(self, obs):
         c = self.config
@@ -243,7 +247,9 @@ class Insert(Primitive):
         c = self.config
         top = self.context.contact_z if self.context.contact_z is not None else float(obs.position[2])
         self.xy = obs.position[:2].copy()
-        self.z0 = float(obs.position[2])
+        # The target starts where the press force is balanced at the current height under Insert's own
+        # stiffness, so switching gains does not plunge the part; then it descends at insert_speed_mps.
+        self.z0 = float(obs.position[2]) + c.press_force_n / c.insert_gains.k_z
         self.bottom = top - self.context.depth_m - c.insert_extra_m
         self.still_since: float | None = None
 

@@ -30,9 +30,13 @@ _PLANTS: dict[tuple[str, int], Plant] = {}
 
 
 def plant_for(spec: TaskSpec, image_px: int) -> Plant:
-    """This process's plant of a task (one model, data and renderer per task, reused across runs)."""
+    """This process's plant: one model, data and renderer, reused across the runs of a task. A dataset's runs
+    come task by task, so one plant (and one GL context) per process is kept; another task replaces it."""
     key = (spec.name, image_px)
     if key not in _PLANTS:
+        for old in _PLANTS.values():
+            old.close()
+        _PLANTS.clear()
         _PLANTS[key] = Plant(spec, image_px=image_px)
     return _PLANTS[key]
 

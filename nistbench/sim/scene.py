@@ -7,7 +7,10 @@ wrist (force/torque sensor, flange) sits one part length above it. The held part
 (the grasp is rigid; the compliance is the arm's impedance); when the gripper lets go, the plant hands its pose and
 velocity to an identical free body, ``loose``, parked off-camera until then. (A weld equality was tried first: its
 rotational stiffness scales with the part's tiny inertia, about 3 Nm/rad here, so friction tilted the part 20
-mrad in the grasp.) Contact settings come from
+mrad in the grasp.) Convex collisions use libccd (``nativeccd`` off): MuJoCo 4.0.1's native CCD returned
+downward normals for a cylinder resting across the round hole's coplanar ring boxes, doubling the contact force
+(and the friction) against the sensor's reading; libccd gives the exact sum at the same speed. Contact settings
+come from
 ../shared/NOTES.md: stiff, damped contacts (solref 0.002 1, solimp 0.99 0.999 0.0001), elliptic cones with
 impratio 10 and noslip iterations, which keep 0.1 mm clearances stable without multi-CCD.
 """
@@ -118,7 +121,9 @@ def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
     rgba = _f((*spec.color, 1))
     return f"""<mujoco model="nistbench-{spec.name}">
   <compiler angle="radian"/>
-  <option timestep="0.001" integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="3"/>
+  <option timestep="0.001" integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="3">
+    <flag nativeccd="disable"/>
+  </option>
   <visual><global offwidth="{max(image_px, 64)}" offheight="{max(image_px, 64)}"/><quality shadowsize="0"/></visual>
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="256" height="256" rgb1=".26 .30 .28" rgb2=".22 .26 .24"/>

@@ -89,7 +89,6 @@ class TruthTracker:
         self.config = config
         self.state: str | None = None
         self.searched = False
-        self.bridged = 0  # frames reported as the state in between (see _bridge)
         self.jumps = 0  # transitions the domain does not allow and no single state bridges
 
     def update(self, g: Geometry, primitive: str | None) -> tuple[str, dict[str, bool]]:
@@ -127,7 +126,6 @@ class TruthTracker:
         bridges = [s for s in self.domain.state(prev).next if state in self.domain.state(s).next
                    and (s != "FALLEN" or fallen_possible)]
         if len(bridges) == 1:
-            self.bridged += 1
             return bridges[0]
         self.jumps += 1
         return state
