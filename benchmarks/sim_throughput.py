@@ -26,6 +26,8 @@ from nistbench.sim.dataset import SEED_STRIDE
 from nistbench.sim.run import simulate_run
 from nistbench.sim.tasks import TASKS
 
+BENCH_SEED = 900_000
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -35,7 +37,8 @@ def main() -> None:
     tasks = ["round-12mm", "rect-8x7mm", "usb"] if args.quick else list(TASKS)
     runs = 1 if args.quick else args.runs
     order = list(TASKS)
-    cells = [(t, 7 * SEED_STRIDE + SEED_STRIDE * order.index(t) + k) for t in tasks for k in range(runs)]
+    # Seeds far from the published dataset's (seed + 1000 * task index + k), so no published run is reused.
+    cells = [(t, BENCH_SEED + SEED_STRIDE * order.index(t) + k) for t in tasks for k in range(runs)]
     variants = [
         ("physics only (baseline)", None, False, 128),
         ("recorded, no images", "file", False, 128),

@@ -58,11 +58,13 @@ def test_quick_dataset_has_one_run_per_task_and_every_file_reads(quick_dataset, 
         assert set(run.streams["primitive"].name) <= set(domain.actions)
 
 
-def test_quick_dataset_frames_table_joins_truth(quick_dataset):
+def test_quick_dataset_frames_table_joins_truth(quick_dataset, domain):
     out, _ = quick_dataset
     table = frames(Dataset.open(out))
     assert set(table.truth_state.dropna()) >= {"FREE", "ONSURFACE", "SEARCHING"}
     assert table.groupby("run_id").size().min() > 50
+    for state, action in zip(table.truth_state, table.action):  # the domain knows what the policy does
+        assert action in domain.state(state).actions, (state, action)
 
 
 def test_same_seed_same_bytes_whatever_the_number_of_workers(quick_dataset, tmp_path):

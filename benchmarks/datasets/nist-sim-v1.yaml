@@ -4,8 +4,8 @@
 # Every setting is spelled out; nistbench/sim/config.py, policy.py and truth.py document each one. Run k of
 # task t has seed `seed + 1000 * index(t) + k`, index in the order of TASKS in nistbench/sim/tasks.py.
 name: nist-sim-v1
-description: 'The published simulated dataset: 8 NIST ATB1 tasks x 15 runs of the
-  open-loop policy, 128x128 RGB at 10 Hz, pose/twist/wrench at 100 Hz.'
+description: NIST ATB1 insertions by the open-loop policy, simulated with the nist-sim-v1
+  settings.
 tasks:
 - round-12mm
 - round-16mm

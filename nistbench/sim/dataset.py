@@ -37,8 +37,7 @@ class DatasetDefinition:
     runs_per_task: int = 15
     seed: int = 0
     sim: SimConfig = field(default_factory=SimConfig)
-    description: str = ("The published simulated dataset: 8 NIST ATB1 tasks x 15 runs of the open-loop policy, "
-                        "128x128 RGB at 10 Hz, pose/twist/wrench at 100 Hz.")
+    description: str = "NIST ATB1 insertions by the open-loop policy, simulated with the nist-sim-v1 settings."
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", tuple(resolve_tasks(list(self.tasks))))
@@ -110,7 +109,8 @@ def quick(definition: DatasetDefinition) -> DatasetDefinition:
     """The test scale: one short run per task (a 10 s search, 25 s at most), 64-pixel images."""
     policy = dataclasses.replace(definition.sim.policy, search_limit_s=10.0)
     sim = dataclasses.replace(definition.sim, image_px=64, max_duration_s=25.0, policy=policy)
-    return definition.replace(name=f"{definition.name}-quick", runs_per_task=1, sim=sim)
+    return definition.replace(name=f"{definition.name}-quick", runs_per_task=1, sim=sim,
+                              description=f"Test scale of {definition.name}: short runs, 64 px images.")
 
 
 def _plain(value):
