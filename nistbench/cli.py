@@ -49,14 +49,14 @@ def record(
     source: Annotated[Source, typer.Option(help="Where the runs come from: the MuJoCo simulation, or the "
                                                 "kinematic scripted stand-in.")] = Source.sim,
     definition: Annotated[Optional[Path], typer.Option(
-        help="Dataset definition file (sim) [default: nist-sim-v1, as benchmarks/datasets/nist-sim-v1.yaml].")]
+        help="Dataset definition file (sim); default: the nist-sim-v1 settings, as in benchmarks/datasets/nist-sim-v1.yaml.")]
     = None,
-    tasks: Annotated[Optional[str], typer.Option(help="'all' or comma-separated task names (sim).")] = None,
-    runs_per_task: Annotated[Optional[int], typer.Option(min=1, help="Runs per task (sim).")] = None,
-    image_px: Annotated[Optional[int], typer.Option(help="Camera image size, e.g. 500 (sim) [default: 128].")]
+    tasks: Annotated[Optional[str], typer.Option(help="'all' (default) or comma-separated task names (sim).")] = None,
+    runs_per_task: Annotated[Optional[int], typer.Option(min=1, help="Runs per task (sim; default 15).")] = None,
+    image_px: Annotated[Optional[int], typer.Option(help="Camera image size in pixels, e.g. 500 (sim; default 128).")]
     = None,
-    image_rate: Annotated[Optional[int], typer.Option(help="Camera rate in Hz (sim) [default: 10].")] = None,
-    signal_rate: Annotated[Optional[int], typer.Option(help="Pose/twist/wrench rate in Hz (sim) [default: 100].")]
+    image_rate: Annotated[Optional[int], typer.Option(help="Camera and ground-truth rate in Hz (sim; default 10).")] = None,
+    signal_rate: Annotated[Optional[int], typer.Option(help="Pose/twist/wrench rate in Hz (sim; default 100).")]
     = None,
     quick: Annotated[bool, typer.Option("--quick", help="Test scale: one short run per task, 64 px (sim).")]
     = False,
@@ -218,7 +218,7 @@ class ExportFormat(str, Enum):
 def export(
     dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
     to: Annotated[ExportFormat, typer.Option("--to", help="Output format.")] = ExportFormat.parquet,
-    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Output folder [default: DATASET/export/parquet]")]
+    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Output folder (default: DATASET/export/parquet).")]
     = None,
     images: Annotated[bool, typer.Option(help="Include JPEG bytes in image.parquet.")] = True,
 ) -> None:

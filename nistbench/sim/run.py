@@ -82,13 +82,13 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                  overwrite: bool = False, extra_config: dict | None = None,
                  setup: RunSetup | None = None) -> RunResult:
     """Simulate one run; write it to ``path`` (``.mcap``) unless ``path`` is None (physics and truth only).
-    ``setup`` replaces the randomization drawn from the seed (the noise streams still come from the seed)."""
+    ``render=False`` leaves out the camera stream (benchmarks). ``setup`` replaces the randomization drawn from
+    the seed (the noise streams still come from the seed)."""
     wall0 = time.perf_counter()
     domain = domain or load_domain()
     spec = get_task(task)
     setup_rng, noise_rng, image_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
-    drawn = draw_setup(config, setup_rng)
-    setup = setup or drawn
+    setup = setup or draw_setup(config, setup_rng)
     plant = plant_for(spec, config.image_px)
     plant.reset(hole=setup.hole, friction=setup.friction, start=setup.start)
     policy = OpenLoopPolicy(setup.policy, depth_m=spec.depth)
