@@ -98,8 +98,8 @@ sim:
     - 2.0
     - 6.0
     grip_force_n:
-    - 15.0
-    - 40.0
+    - 10.0
+    - 30.0
   truth:
     fall_depth_m: 0.0005
     aligned_depth_m: 0.0003

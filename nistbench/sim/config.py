@@ -34,7 +34,7 @@ class RandomizationConfig:
     angular_velocity_noise_radps: float = 5e-3
     exposure: tuple[float, float] = (0.7, 1.3)  # image gain
     image_noise: tuple[float, float] = (2.0, 6.0)  # std of the pixel noise (0-255)
-    grip_force_n: tuple[float, float] = (15.0, 40.0)  # the gripper lets go above this force for 50 ms
+    grip_force_n: tuple[float, float] = (10.0, 30.0)  # the gripper lets go above this force for 50 ms
 
 
 @dataclass(frozen=True)
