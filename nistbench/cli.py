@@ -73,6 +73,13 @@ def record(
         if source is Source.scripted:
             from nistbench.sources.scripted import record_dataset
 
+            sim_only = {"--definition": definition, "--tasks": tasks, "--runs-per-task": runs_per_task,
+                        "--image-px": image_px, "--image-rate": image_rate, "--signal-rate": signal_rate,
+                        "--quick": quick or None, "--jobs": jobs if jobs != 1 else None}
+            given = [name for name, value in sim_only.items() if value is not None]
+            if given:
+                raise NistbenchError(f"{', '.join(given)} apply to --source sim only")
+
             written, skipped = record_dataset(out_dir, runs=runs, seed=seed or 0, overwrite=overwrite,
                                               progress=True)
             dataset = Dataset.open(out_dir)

@@ -192,3 +192,9 @@ def test_ctrl_c_stops_the_workers_and_keeps_finished_runs(tmp_path):
     assert len(summary.kept) == len(finished) and len(summary.written) == 8 - len(finished)
     assert not list((out / "runs").glob("*.partial"))
     assert all((out / "runs" / name).read_bytes() == data for name, data in finished.items())
+
+
+def test_sim_options_with_the_scripted_source_are_refused(tmp_path):
+    result = runner.invoke(app, ["record", "--source", "scripted", "--tasks", "usb", "--out", str(tmp_path / "s")])
+    assert result.exit_code == 2 and "--tasks apply to --source sim only" in result.output
+    assert not (tmp_path / "s").exists()
