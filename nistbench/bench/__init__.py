@@ -1,0 +1,1 @@
+"""Benchmark harness: metrics (``metrics``); the protocols and `nistbench eval` build on them."""
