@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from enum import Enum
 from pathlib import Path
@@ -241,6 +242,96 @@ def export(
         _fail(exc)
     for p in written:
         out.print(f"wrote {p}")
+
+
+labels_app = typer.Typer(help="Label sets: write from ground truth, check, compare annotators.",
+                         no_args_is_help=True)
+app.add_typer(labels_app, name="labels")
+
+
+def _labelset(root: Path, dataset_path: Path, annotator: str):
+    from nistbench.labels import LabelSet
+
+    if os.sep in annotator or "/" in annotator:  # a path to a label set folder
+        return LabelSet(Path(annotator))
+    return LabelSet(root / dataset_path.resolve().name / annotator)
+
+
+_ROOT = typer.Option("--root", help="Folder holding label sets as ROOT/<dataset>/<annotator>/.")
+
+
+@labels_app.command("from-truth")
+def labels_from_truth(
+    dataset: Annotated[Path, typer.Argument(help="A simulated dataset folder (its runs carry ground truth).")],
+    annotator: Annotated[str, typer.Option(help="Name of the label set.")] = "truth",
+    root: Annotated[Path, _ROOT] = Path("labels"),
+    overwrite: Annotated[bool, typer.Option(help="Replace existing files (kept as .bak).")] = False,
+) -> None:
+    """Write the label set of a simulated dataset from its ground truth."""
+    from nistbench.dataset import Dataset
+    from nistbench.labels import from_truth
+
+    try:
+        ds = Dataset.open(dataset)
+        labelset = _labelset(root, dataset, annotator)
+        written = from_truth(ds, labelset.folder, overwrite=overwrite, progress=True)
+    except NistbenchError as exc:
+        _fail(exc)
+    out.print(f"wrote {len(written)} label file(s) to {labelset.folder}")
+
+
+@labels_app.command("check")
+def labels_check(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    annotator: Annotated[str, typer.Option(help="Label set to check.")] = "truth",
+    root: Annotated[Path, _ROOT] = Path("labels"),
+) -> None:
+    """Every run labelled, no gaps or overlaps, known states, transitions the domain allows; exit 2 if not."""
+    from nistbench.dataset import Dataset
+    from nistbench.domain import load_domain
+    from nistbench.labels.labelset import check
+
+    try:
+        ds = Dataset.open(dataset)
+        labelset = _labelset(root, dataset, annotator)
+        problems = check(ds, labelset.folder, load_domain())
+    except NistbenchError as exc:
+        _fail(exc)
+    if not problems:
+        out.print(f"[green]ok[/] {labelset.folder}: {len(ds.run_ids)} runs labelled, no problems")
+        return
+    for run_id, found in problems.items():
+        for p in found:
+            err.print(f"[bold red]error:[/] {run_id}: {p}", highlight=False, soft_wrap=True)
+    raise typer.Exit(2)
+
+
+@labels_app.command("agree")
+def labels_agree(
+    a: Annotated[str, typer.Argument(help="First label set (annotator name, or a folder).")],
+    b: Annotated[str, typer.Argument(help="Second label set (annotator name, or a folder).")],
+    dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder the labels are for.")],
+    root: Annotated[Path, _ROOT] = Path("labels"),
+) -> None:
+    """Frame agreement, Cohen's kappa, per-state F1 and boundary offsets of B against A."""
+    from nistbench.dataset import Dataset
+    from nistbench.domain import load_domain
+    from nistbench.labels.agreement import agreement
+
+    try:
+        ds = Dataset.open(dataset)
+        r = agreement(ds, _labelset(root, dataset, a), _labelset(root, dataset, b),
+                      order=load_domain().state_names)
+    except NistbenchError as exc:
+        _fail(exc)
+    out.print(f"{r['runs']} runs, {r['frames']} frames: agreement {r['agreement']:.3f}, Cohen's kappa "
+              f"{r['kappa']:.3f}, mean F1 {r['mean_f1']:.3f}")
+    out.print(f"boundaries: {r['boundaries']} ({r['unmatched']} unmatched), offset |b - a| median "
+              f"{r['offset_median_s']:.2f} s, mean {r['offset_mean_s']:.2f} s, max {r['offset_max_s']:.2f} s")
+    table = Table("state", "precision", "recall", "F1", "frames (A)")
+    for state, m in r["per_state"].items():
+        table.add_row(state, f"{m['precision']:.3f}", f"{m['recall']:.3f}", f"{m['f1']:.3f}", str(m["support"]))
+    out.print(table)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: dsub-005
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225606100000000, FREE]
+- [1767225606100000000, 1767225607900000000, ONSURFACE]
+- [1767225607900000000, 1767225624900000000, SEARCHING]
+- [1767225624900000000, 1767225632700000000, FALLEN]

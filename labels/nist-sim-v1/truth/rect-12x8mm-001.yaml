@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rect-12x8mm-001
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225606000000000, FREE]
+- [1767225606000000000, 1767225607700000000, ONSURFACE]
+- [1767225607700000000, 1767225631200000000, SEARCHING]
+- [1767225631200000000, 1767225640100000000, FALLEN]

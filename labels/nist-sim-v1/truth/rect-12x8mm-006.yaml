@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rect-12x8mm-006
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605400000000, FREE]
+- [1767225605400000000, 1767225607000000000, ONSURFACE]
+- [1767225607000000000, 1767225627100000000, SEARCHING]
+- [1767225627100000000, 1767225635900000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rect-12x8mm-007
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605300000000, FREE]
+- [1767225605300000000, 1767225607500000000, ALIGNED]
+- [1767225607500000000, 1767225610200000000, INSERTED]
+- [1767225610200000000, 1767225616200000000, FULLYINSERTED]

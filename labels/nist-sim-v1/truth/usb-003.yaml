@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: usb-003
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225606700000000, FREE]
+- [1767225606700000000, 1767225608300000000, ONSURFACE]
+- [1767225608300000000, 1767225622200000000, SEARCHING]
+- [1767225622200000000, 1767225631000000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: usb-012
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225604500000000, FREE]
+- [1767225604500000000, 1767225606200000000, ONSURFACE]
+- [1767225606200000000, 1767225621100000000, SEARCHING]
+- [1767225621100000000, 1767225629500000000, FALLEN]

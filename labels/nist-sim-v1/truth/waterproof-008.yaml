@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: waterproof-008
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605000000000, FREE]
+- [1767225605000000000, 1767225606700000000, ONSURFACE]
+- [1767225606700000000, 1767225630600000000, SEARCHING]
+- [1767225630600000000, 1767225641500000000, FALLEN]

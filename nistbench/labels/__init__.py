@@ -1,0 +1,5 @@
+"""Labels: label sets on disk (``labelset``), agreement between annotators (``agreement``)."""
+
+from nistbench.labels.labelset import LabelError, LabelSet, RunLabels, from_truth, segments_from_frames
+
+__all__ = ["LabelError", "LabelSet", "RunLabels", "from_truth", "segments_from_frames"]

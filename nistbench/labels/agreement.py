@@ -1,0 +1,45 @@
+"""Agreement between two label sets of one dataset (two annotators, or an annotator and the ground truth)."""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.metrics import cohen_kappa_score
+
+from nistbench.bench.metrics import frame_scores
+from nistbench.labels.labelset import LabelError, LabelSet
+
+
+def _boundaries(states: np.ndarray, t_ns: np.ndarray) -> list[tuple[int, str]]:
+    change = np.flatnonzero(states[1:] != states[:-1]) + 1
+    return [(int(t_ns[i]), str(states[i])) for i in change]
+
+
+def agreement(dataset, a: LabelSet, b: LabelSet, *, order=None) -> dict:
+    """Frame agreement, Cohen's kappa, per-state F1 of ``b`` against ``a`` over the runs both label, and the
+    offsets of the boundaries: for each change of state in ``a``, the nearest change into the same state in
+    ``b`` of the same run (seconds, b minus a); a change with none in ``b`` is unmatched."""
+    runs = sorted(set(a.run_ids()) & set(b.run_ids()) & set(dataset.run_ids))
+    if not runs:
+        raise LabelError(f"{a.folder} and {b.folder} label no common run of {dataset.root}")
+    ya, yb, offsets, unmatched = [], [], [], 0
+    for run_id in runs:
+        t = dataset.read(run_id, streams=("image",)).images["t_ns"].to_numpy(np.int64)
+        sa, sb = a.read(run_id).states_at(t), b.read(run_id).states_at(t)
+        ya.append(sa)
+        yb.append(sb)
+        ends_b = _boundaries(sb, t)
+        for t_a, state in _boundaries(sa, t):
+            candidates = [t_b for t_b, s in ends_b if s == state]
+            if candidates:
+                offsets.append((min(candidates, key=lambda t_b: abs(t_b - t_a)) - t_a) / 1e9)
+            else:
+                unmatched += 1
+    ya, yb = np.concatenate(ya).astype(object), np.concatenate(yb).astype(object)
+    ya, yb = np.where(ya == None, "(none)", ya), np.where(yb == None, "(none)", yb)  # noqa: E711
+    scores = frame_scores(ya, yb, order=order)
+    off = np.abs(np.array(offsets)) if offsets else np.array([np.nan])
+    return {"runs": len(runs), "frames": len(ya), "agreement": scores["accuracy"],
+            "kappa": float(cohen_kappa_score(ya, yb)), "mean_f1": scores["mean_f1"],
+            "per_state": scores["per_state"], "boundaries": len(offsets) + unmatched, "unmatched": unmatched,
+            "offset_median_s": float(np.median(off)), "offset_mean_s": float(np.mean(off)),
+            "offset_max_s": float(np.max(off))}

@@ -1,0 +1,243 @@
+"""Label sets: a person's (or the ground truth's) state for every frame of a dataset's runs, as time segments.
+
+A label set is a folder ``labels/<dataset>/<annotator>/`` with one small YAML file per run, ``<run_id>.yaml``.
+Each file holds a header and one segment per line, so a change of one boundary is a one-line diff:
+
+    format: nistbench-labels/1
+    run_id: usb-001
+    annotator: truth
+    domain: {name: insertion, version: 1}
+    segments:                              # [start_ns, end_ns, state]: [start, end), the last one [start, end]
+    - [1767225600000000000, 1767225602300000000, FREE]
+    - [1767225602300000000, 1767225603400000000, ONSURFACE]
+
+Segments are in time order and contiguous: each starts where the previous one ends (no gaps, no overlaps).
+They cover the run's camera frames from the first to the last. Files are written through a temp file and a
+rename; a file that would be replaced is kept as ``<run_id>.yaml.bak``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from nistbench.domain import Domain
+from nistbench.errors import NistbenchError
+
+FORMAT = "nistbench-labels/1"
+SUFFIX = ".yaml"
+
+
+class LabelError(NistbenchError):
+    """A label file or set is invalid (format, segments, states), or would overwrite labels."""
+
+
+@dataclass(frozen=True)
+class RunLabels:
+    run_id: str
+    annotator: str
+    domain: tuple[str, int]  # (name, version)
+    segments: pd.DataFrame  # start_ns, end_ns (int64), state (str)
+
+    def states_at(self, t_ns: np.ndarray) -> np.ndarray:
+        from nistbench.dataset.frames import expand_segments
+
+        return expand_segments(self.segments, np.asarray(t_ns, dtype=np.int64))
+
+
+def segments_from_frames(t_ns: np.ndarray, states: np.ndarray) -> pd.DataFrame:
+    """Segments of per-frame states: a new segment at each change, ending where the next begins; the last
+    segment ends at the last frame (inclusive)."""
+    t_ns, states = np.asarray(t_ns, dtype=np.int64), np.asarray(states, dtype=object)
+    if len(t_ns) == 0:
+        return pd.DataFrame({"start_ns": np.array([], np.int64), "end_ns": np.array([], np.int64), "state": []})
+    change = np.flatnonzero(np.concatenate([[True], states[1:] != states[:-1]]))
+    starts = t_ns[change]
+    ends = np.concatenate([starts[1:], [t_ns[-1]]])
+    return pd.DataFrame({"start_ns": starts, "end_ns": ends, "state": states[change]})
+
+
+def validate(labels: RunLabels, domain: Domain | None = None, *, frame_t: np.ndarray | None = None,
+             label: str = "") -> list[str]:
+    """Problems of one run's labels, each a sentence with the time in seconds from the first segment; empty if
+    valid. Checks order and contiguity, coverage of ``frame_t``, known states and allowed transitions."""
+    where = f"{label}: " if label else ""
+    seg = labels.segments
+    problems: list[str] = []
+    if seg.empty:
+        return [f"{where}no segments"]
+    t0 = int(seg["start_ns"].iloc[0])
+    at = lambda t: f"{(int(t) - t0) / 1e9:.2f} s"  # noqa: E731
+    starts, ends = seg["start_ns"].to_numpy(np.int64), seg["end_ns"].to_numpy(np.int64)
+    for i in np.flatnonzero(ends < starts):
+        problems.append(f"{where}segment {i} ends before it starts (at {at(starts[i])})")
+    for i in np.flatnonzero(starts[1:] > ends[:-1]):
+        problems.append(f"{where}gap from {at(ends[i])} to {at(starts[i + 1])}")
+    for i in np.flatnonzero(starts[1:] < ends[:-1]):
+        problems.append(f"{where}overlap from {at(starts[i + 1])} to {at(ends[i])}")
+    if frame_t is not None and len(frame_t):
+        if frame_t[0] < starts[0] or frame_t[-1] > ends[-1]:
+            problems.append(f"{where}segments cover {at(starts[0])}-{at(ends[-1])}, not every frame "
+                            f"({at(frame_t[0])}-{at(frame_t[-1])})")
+    if domain is not None:
+        if labels.domain != (domain.name, domain.version):
+            problems.append(f"{where}labelled for domain {labels.domain[0]!r} v{labels.domain[1]}, not "
+                            f"{domain.name!r} v{domain.version}")
+        known = set(domain.state_names)
+        for i, s in enumerate(seg["state"]):
+            if s not in known:
+                problems.append(f"{where}unknown state {s!r} at {at(starts[i])}")
+        states = seg["state"].tolist()
+        for i in range(1, len(states)):
+            a, b = states[i - 1], states[i]
+            if a in known and b in known and not domain.allows(a, b):
+                problems.append(f"{where}transition {a} -> {b} at {at(starts[i])} is not allowed by the domain")
+    return problems
+
+
+def to_text(labels: RunLabels) -> str:
+    head = yaml.safe_dump({"format": FORMAT, "run_id": labels.run_id, "annotator": labels.annotator,
+                           "domain": {"name": labels.domain[0], "version": labels.domain[1]}}, sort_keys=False)
+    lines = [f"- [{int(a)}, {int(b)}, {s}]" for a, b, s in labels.segments.itertuples(index=False)]
+    return head + "segments:  # [start_ns, end_ns, state]\n" + "\n".join(lines) + "\n"
+
+
+def parse(text: str, *, path: str | Path = "<labels>") -> RunLabels:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" at line {mark.line + 1}" if mark is not None else ""
+        raise LabelError(f"not valid YAML{line}", path=path) from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise LabelError(f"not a label file (format must be {FORMAT!r})", path=path)
+    unknown = sorted(set(data) - {"format", "run_id", "annotator", "domain", "segments"})
+    if unknown:
+        raise LabelError(f"unknown key(s) {', '.join(unknown)}", path=path)
+    domain = data.get("domain") or {}
+    if not isinstance(domain, dict) or not isinstance(domain.get("name"), str) \
+            or not isinstance(domain.get("version"), int):
+        raise LabelError("domain must be {name: ..., version: N}", path=path)
+    rows = data.get("segments")
+    if not isinstance(rows, list) or not rows:
+        raise LabelError("segments must be a non-empty list of [start_ns, end_ns, state]", path=path)
+    for i, row in enumerate(rows):
+        if not (isinstance(row, list) and len(row) == 3 and all(isinstance(v, int) and not isinstance(v, bool)
+                                                                 for v in row[:2]) and isinstance(row[2], str)):
+            raise LabelError(f"segment {i} must be [start_ns, end_ns, state], got {row!r}", path=path)
+    segments = pd.DataFrame(rows, columns=["start_ns", "end_ns", "state"]).astype(
+        {"start_ns": np.int64, "end_ns": np.int64})
+    return RunLabels(run_id=str(data.get("run_id", "")), annotator=str(data.get("annotator", "")),
+                     domain=(domain["name"], domain["version"]), segments=segments)
+
+
+def read(path: str | Path) -> RunLabels:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise LabelError("label file not found", path=path) from None
+    labels = parse(text, path=path)
+    if labels.run_id != path.name[: -len(SUFFIX)]:
+        raise LabelError(f"run_id {labels.run_id!r} does not match the file name", path=path)
+    return labels
+
+
+def write(path: str | Path, labels: RunLabels) -> Path:
+    """Write atomically; an existing file with other content is kept as ``.bak`` first."""
+    path = Path(path)
+    text = to_text(labels)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        old = path.read_text()
+        if old == text:
+            return path
+        backup = path.with_name(path.name + ".bak")
+        tmp = backup.with_name(backup.name + ".tmp")
+        tmp.write_text(old)
+        os.replace(tmp, backup)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+class LabelSet:
+    """A folder of run label files (``labels/<dataset>/<annotator>/``)."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+
+    @property
+    def annotator(self) -> str:
+        return self.folder.name
+
+    def path(self, run_id: str) -> Path:
+        return self.folder / f"{run_id}{SUFFIX}"
+
+    def run_ids(self) -> list[str]:
+        return sorted(p.name[: -len(SUFFIX)] for p in self.folder.glob(f"*{SUFFIX}"))
+
+    def read(self, run_id: str) -> RunLabels:
+        return read(self.path(run_id))
+
+    def segments(self) -> dict[str, pd.DataFrame]:
+        """run id -> segments, for ``nistbench.dataset.frames(dataset, labels=...)``."""
+        return {run_id: self.read(run_id).segments for run_id in self.run_ids()}
+
+
+def from_truth(dataset, folder: str | Path, *, overwrite: bool = False, progress: bool = False) -> list[Path]:
+    """Write the label set of a simulated dataset from its ground truth (``/truth/state`` at each frame)."""
+    from nistbench.progress import track
+
+    labelset = LabelSet(folder)
+    existing = [r for r in dataset.run_ids if labelset.path(r).exists()]
+    if existing and not overwrite:
+        raise LabelError(f"{labelset.folder} already labels {len(existing)} run(s) (e.g. {existing[0]}); pass "
+                         f"--overwrite to replace them (the old files are kept as .bak)")
+    written = []
+    for run_id in track(dataset.run_ids, "labels from ground truth", total=len(dataset.run_ids),
+                        enabled=progress):
+        run = dataset.read(run_id, streams=("truth",))
+        truth = run.streams.get("truth")
+        if truth is None or truth.empty:
+            raise LabelError(f"run {run_id} has no ground truth (/truth/state); only simulated runs do")
+        d = run.domain
+        if d is None:
+            raise LabelError(f"run {run_id} has no domain attached; its truth states cannot be checked")
+        labels = RunLabels(run_id=run_id, annotator=labelset.annotator, domain=(d.name, d.version),
+                           segments=segments_from_frames(truth["t_ns"].to_numpy(), truth["state"].to_numpy()))
+        written.append(write(labelset.path(run_id), labels))
+    return written
+
+
+def check(dataset, folder: str | Path, domain: Domain) -> dict[str, list[str]]:
+    """run id -> problems (missing file, unreadable file, segment problems) for every run of the dataset and
+    every file of the set; runs without problems are left out."""
+    labelset = LabelSet(folder)
+    problems: dict[str, list[str]] = {}
+    labelled = set(labelset.run_ids())
+    for run_id in dataset.run_ids:
+        if run_id not in labelled:
+            problems[run_id] = ["not labelled"]
+            continue
+        try:
+            labels = labelset.read(run_id)
+        except LabelError as exc:
+            problems[run_id] = [exc.message]
+            continue
+        frame_t = dataset.read(run_id, streams=("image",)).images["t_ns"].to_numpy(np.int64)
+        found = validate(labels, domain, frame_t=frame_t)
+        if found:
+            problems[run_id] = found
+    for run_id in sorted(labelled - set(dataset.run_ids)):
+        problems[run_id] = ["labels a run the dataset does not have"]
+    return problems
