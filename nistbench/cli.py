@@ -244,6 +244,34 @@ def export(
         out.print(f"wrote {p}")
 
 
+@app.command()
+def splits(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Folder for kfold.json and loto.json "
+                                                           "(default: labels/splits/<dataset>).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the stratified shuffles.")] = 0,
+    overwrite: Annotated[bool, typer.Option(help="Replace existing split files.")] = False,
+) -> None:
+    """Write the kfold and leave-one-task-out splits of a dataset's runs (runs are the unit)."""
+    from nistbench.bench import splits as sp
+    from nistbench.dataset import Dataset
+
+    try:
+        ds = Dataset.open(dataset)
+        target = out_dir or Path("labels") / "splits" / ds.name
+        existing = [target / f"{p}.json" for p in sp.PROTOCOLS if (target / f"{p}.json").exists()]
+        if existing and not overwrite:
+            raise NistbenchError(f"{existing[0]} exists (published splits are not replaced silently); pass "
+                                 f"--overwrite to replace it")
+        m = ds.manifest
+        for protocol in sp.PROTOCOLS:
+            folds = sp.make(protocol, m["run_id"].tolist(), m["task"].tolist(), seed=seed)
+            path = sp.write(target / f"{protocol}.json", ds.name, protocol, folds, seed=seed)
+            out.print(f"wrote {path} ({len(folds)} folds)")
+    except NistbenchError as exc:
+        _fail(exc)
+
+
 labels_app = typer.Typer(help="Label sets: write from ground truth, check, compare annotators.",
                          no_args_is_help=True)
 app.add_typer(labels_app, name="labels")
