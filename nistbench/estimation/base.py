@@ -1,0 +1,143 @@
+"""The estimator API shared by every method (scikit-learn style).
+
+* Constructors take keyword-only arguments and only store them; fitted attributes end in ``_``.
+* ``fit(train_frames, val_frames=None)`` learns from frames tables (``nistbench.dataset.frames``) whose
+  ``target`` column (``label`` by default, or ``truth_state``) holds each frame's state.
+* ``predict_proba(run_frames)`` gives beliefs (T, |S|) over the domain's states for one run's frames, in frame
+  order; each row sums to 1. ``predict`` gives the most likely state's name.
+* ``online()`` gives a tracker whose ``step(frame)`` (one row of the frames table) returns the belief at that
+  frame from it and the earlier ones only. Fed the same frames, it gives exactly the offline beliefs.
+* ``save(path)`` / ``load(path)`` round-trip a fitted estimator.
+
+Methods register under their paper name with ``@register``; ``create(name, **params)`` builds one.
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections.abc import Mapping
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import pandas as pd
+
+from nistbench import __version__
+from nistbench.domain import Domain, load_domain
+from nistbench.errors import NistbenchError
+
+REGISTRY: dict[str, type[Estimator]] = {}
+_MAGIC = "nistbench-estimator/1"
+
+
+class EstimatorError(NistbenchError):
+    """An estimator cannot fit or predict on the frames it was given, or a saved estimator does not load."""
+
+
+def register(cls: type[Estimator]) -> type[Estimator]:
+    REGISTRY[cls.name] = cls
+    return cls
+
+
+def create(name: str, **params) -> Estimator:
+    if name not in REGISTRY:
+        raise EstimatorError(f"unknown method {name!r}; methods are {', '.join(sorted(REGISTRY))}")
+    return REGISTRY[name](**params)
+
+
+class Tracker:
+    """Online form: ``step(frame) -> belief``; ``reset()`` starts a new run."""
+
+    def step(self, frame: Mapping) -> np.ndarray:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def reset(self) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class Estimator:
+    name: ClassVar[str] = ""
+
+    def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0):
+        self.domain = domain
+        self.target = target
+        self.random_state = random_state
+
+    # --- helpers shared by the methods ---------------------------------------------------------------------
+
+    def _domain(self) -> Domain:
+        return load_domain(self.domain)
+
+    def _targets(self, frames: pd.DataFrame, domain: Domain) -> np.ndarray:
+        """The target state index of every frame; refuses missing labels and states the domain does not know."""
+        if self.target not in frames:
+            raise EstimatorError(f"the frames have no {self.target!r} column (labels); join a label set with "
+                                 f"frames(dataset, labels=...) or use target='truth_state'")
+        states = frames[self.target]
+        if states.isna().any():
+            raise EstimatorError(f"{int(states.isna().sum())} frame(s) have no {self.target!r}")
+        unknown = sorted(set(states) - set(domain.state_names))
+        if unknown:
+            raise EstimatorError(f"state(s) {', '.join(map(repr, unknown))} in {self.target!r} are not states of "
+                                 f"domain {domain.name!r}")
+        return np.array([domain.state_index(s) for s in states])
+
+    @staticmethod
+    def _one_run(frames: pd.DataFrame) -> pd.DataFrame:
+        if frames.empty:
+            raise EstimatorError("no frames to estimate")
+        if "run_id" in frames and frames["run_id"].nunique() > 1:
+            raise EstimatorError("predict_proba takes the frames of one run; group the table by run_id")
+        return frames.sort_values("frame") if "frame" in frames else frames
+
+    # --- the API --------------------------------------------------------------------------------------------
+
+    def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> Estimator:
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def online(self) -> Tracker:
+        raise NotImplementedError  # pragma: no cover - interface
+
+    def predict_proba(self, run_frames: pd.DataFrame) -> np.ndarray:
+        """Beliefs of one run, by stepping the online tracker over its frames (so the two agree by definition
+        where a method has no faster offline form)."""
+        tracker = self.online()
+        return np.array([tracker.step(row) for row in self._one_run(run_frames).to_dict("records")])
+
+    def predict(self, run_frames: pd.DataFrame) -> np.ndarray:
+        names = np.array(self._domain().state_names, dtype=object)
+        return names[np.argmax(self.predict_proba(run_frames), axis=1)]
+
+    def get_params(self) -> dict:
+        return {k: v for k, v in vars(self).items() if not k.endswith("_")}
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump({"magic": _MAGIC, "version": __version__, "method": self.name, "estimator": self}, f)
+        tmp.replace(path)
+        return path
+
+    @staticmethod
+    def load(path: str | Path) -> Estimator:
+        """Load a saved estimator. The file is a pickle: load only files you trust."""
+        path = Path(path)
+        try:
+            with open(path, "rb") as f:
+                data = pickle.load(f)
+        except FileNotFoundError:
+            raise EstimatorError("saved estimator not found", path=path) from None
+        except (pickle.UnpicklingError, EOFError, AttributeError, ModuleNotFoundError) as exc:
+            raise EstimatorError(f"not a saved nistbench estimator ({type(exc).__name__})", path=path) from None
+        if not isinstance(data, dict) or data.get("magic") != _MAGIC:
+            raise EstimatorError("not a saved nistbench estimator", path=path)
+        return data["estimator"]
+
+
+def smoothed_one_hot(index: int, n: int, epsilon: float) -> np.ndarray:
+    """A belief with 1 - epsilon on ``index`` and the rest spread evenly (finite log-likelihoods)."""
+    b = np.full(n, epsilon / (n - 1))
+    b[index] = 1.0 - epsilon
+    return b
