@@ -39,7 +39,16 @@ def register(cls: type[Estimator]) -> type[Estimator]:
     return cls
 
 
+METHOD_MODULES = ("nistbench.estimation.manual", "nistbench.estimation.pred")  # each registers its methods
+
+
 def create(name: str, **params) -> Estimator:
+    """An estimator by its registered (paper) name, with these constructor parameters."""
+    if name not in REGISTRY:
+        import importlib
+
+        for module in METHOD_MODULES:
+            importlib.import_module(module)
     if name not in REGISTRY:
         raise EstimatorError(f"unknown method {name!r}; methods are {', '.join(sorted(REGISTRY))}")
     return REGISTRY[name](**params)

@@ -1,0 +1,88 @@
+"""Motion/force features of each frame, from that frame and the earlier ones of its run only (no look-ahead).
+
+``MFFeatures`` is causal and stateful. Offline, ``run_features`` steps it over a run's rows; online, a tracker
+steps it one frame at a time. Both give the same numbers. Features (SI units):
+
+* the force tared on the run's first frame (free space, as the policy tares): mean fx, fy, fz over the frame's
+  interval, and the tared force norm;
+* the torque norm, mean over the interval;
+* the mean z velocity and lateral speed over the interval;
+* the displacement since contact: the tip's height below the height where the tared axial force first passed
+  ``contact_force_n`` (0 before contact), and its lateral distance from there;
+* over the last ``window`` frames: the standard deviation of the tared fz, and the change of height;
+* whether contact has been made (0/1).
+
+A NaN input (a stream with no sample yet) is replaced by the last finite value of that signal, or 0.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+
+import numpy as np
+import pandas as pd
+
+from nistbench.estimation.base import EstimatorError
+
+NAMES = ("fx", "fy", "fz", "force_norm", "torque_norm", "vz", "lateral_speed", "drop_since_contact",
+         "lateral_since_contact", "fz_std_window", "dz_window", "in_contact")
+_INPUTS = ("fx_n_mean", "fy_n_mean", "fz_n_mean", "torque_norm_nm_mean", "vz_mps_mean",
+           "lateral_speed_mps_mean", "x_m", "y_m", "z_m")
+
+
+class MFFeatures:
+    def __init__(self, *, contact_force_n: float = 1.5, window: int = 5) -> None:
+        self.contact_force_n = contact_force_n
+        self.window = window
+        self.reset()
+
+    def reset(self) -> None:
+        self.tare: np.ndarray | None = None
+        self.contact: np.ndarray | None = None
+        self.last = dict.fromkeys(_INPUTS, 0.0)
+        self.fz_hist: deque = deque(maxlen=self.window)
+        self.z_hist: deque = deque(maxlen=self.window)
+
+    def step(self, frame: Mapping) -> np.ndarray:
+        v = {}
+        for key in _INPUTS:
+            try:
+                x = float(frame[key])
+            except KeyError:
+                raise EstimatorError(f"motion/force features need the frames table's {key!r} column") from None
+            if np.isfinite(x):
+                self.last[key] = x
+            v[key] = self.last[key]
+        f = np.array([v["fx_n_mean"], v["fy_n_mean"], v["fz_n_mean"]])
+        if self.tare is None:
+            self.tare = f.copy()
+        f = f - self.tare
+        pos = np.array([v["x_m"], v["y_m"], v["z_m"]])
+        if self.contact is None and f[2] > self.contact_force_n:
+            self.contact = pos.copy()
+        self.fz_hist.append(f[2])
+        self.z_hist.append(pos[2])
+        if self.contact is None:
+            drop = lateral = 0.0
+        else:
+            drop = float(self.contact[2] - pos[2])
+            lateral = float(np.hypot(*(pos[:2] - self.contact[:2])))
+        return np.array([f[0], f[1], f[2], float(np.linalg.norm(f)), v["torque_norm_nm_mean"], v["vz_mps_mean"],
+                         v["lateral_speed_mps_mean"], drop, lateral, float(np.std(self.fz_hist)),
+                         float(self.z_hist[-1] - self.z_hist[0]), float(self.contact is not None)])
+
+
+def run_features(run_frames: pd.DataFrame, **params) -> np.ndarray:
+    """(T, len(NAMES)) features of one run's frames, in frame order."""
+    f = MFFeatures(**params)
+    rows = run_frames.sort_values("frame").to_dict("records") if "frame" in run_frames else \
+        run_frames.to_dict("records")
+    return np.array([f.step(r) for r in rows]).reshape(len(rows), len(NAMES))
+
+
+def table_features(frames: pd.DataFrame, **params) -> tuple[np.ndarray, pd.DataFrame]:
+    """Features of every run of a frames table, and the table in the same (run, frame) order."""
+    ordered = frames.sort_values(["run_id", "frame"], kind="stable")
+    parts = [run_features(g, **params) for _, g in ordered.groupby("run_id", sort=False)]
+    return (np.concatenate(parts) if parts else np.zeros((0, len(NAMES)))), ordered
