@@ -1,1 +1,2 @@
-"""State estimation: the discrete Bayes filter (``filter``); the estimators of the paper build on it."""
+"""State estimation: the estimator API and registry (``base``), the discrete Bayes filter (``filter``), causal
+motion/force features (``features``), and the methods: ``manual`` (Manual) and ``pred`` (Pred-MF)."""
