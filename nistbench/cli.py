@@ -264,8 +264,8 @@ def splits(
             raise NistbenchError(f"{existing[0]} exists (published splits are not replaced silently); pass "
                                  f"--overwrite to replace it")
         m = ds.manifest
-        for protocol in sp.PROTOCOLS:
-            folds = sp.make(protocol, m["run_id"].tolist(), m["task"].tolist(), seed=seed)
+        made = {p: sp.make(p, m["run_id"].tolist(), m["task"].tolist(), seed=seed) for p in sp.PROTOCOLS}
+        for protocol, folds in made.items():  # both are built before either is written
             path = sp.write(target / f"{protocol}.json", ds.name, protocol, folds, seed=seed)
             out.print(f"wrote {path} ({len(folds)} folds)")
     except NistbenchError as exc:
@@ -313,6 +313,7 @@ def labels_check(
     dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
     annotator: Annotated[str, typer.Option(help="Label set to check.")] = "truth",
     root: Annotated[Path, _ROOT] = Path("labels"),
+    domain: Annotated[str, typer.Option(help="Domain spec: a name or a YAML file.")] = "insertion",
 ) -> None:
     """Every run labelled, no gaps or overlaps, known states, transitions the domain allows; exit 2 if not."""
     from nistbench.dataset import Dataset
@@ -322,7 +323,7 @@ def labels_check(
     try:
         ds = Dataset.open(dataset)
         labelset = _labelset(root, dataset, annotator)
-        problems = check(ds, labelset.folder, load_domain())
+        problems = check(ds, labelset.folder, load_domain(domain))
     except NistbenchError as exc:
         _fail(exc)
     if not problems:
@@ -355,7 +356,8 @@ def labels_agree(
     out.print(f"{r['runs']} runs, {r['frames']} frames: agreement {r['agreement']:.3f}, Cohen's kappa "
               f"{r['kappa']:.3f}, mean F1 {r['mean_f1']:.3f}")
     out.print(f"boundaries: {r['boundaries']} ({r['unmatched']} unmatched), offset |b - a| median "
-              f"{r['offset_median_s']:.2f} s, mean {r['offset_mean_s']:.2f} s, max {r['offset_max_s']:.2f} s")
+              f"{r['offset_median_s']:.2f} s, mean {r['offset_mean_s']:.2f} s, max {r['offset_max_s']:.2f} s; "
+              f"signed median {r['offset_signed_median_s']:+.2f} s")
     table = Table("state", "precision", "recall", "F1", "frames (A)")
     for state, m in r["per_state"].items():
         table.add_row(state, f"{m['precision']:.3f}", f"{m['recall']:.3f}", f"{m['f1']:.3f}", str(m["support"]))

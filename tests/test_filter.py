@@ -100,3 +100,11 @@ def test_transitions_and_prior_from_visit_counts():
     unvisited = transition_from_counts([], [], 2, 1, smoothing=0.0)
     np.testing.assert_allclose(np.exp(unvisited[0]), np.eye(2))
     np.testing.assert_allclose(np.exp(prior_from_counts(states, 3, smoothing=1.0)), [3 / 5, 1 / 5, 1 / 5])
+
+
+def test_transition_counts_use_the_action_of_the_later_frame():
+    # The state changes 0 -> 1 at t = 1 under action 1: the count goes to T[1, 0, 1], not T[0, 0, 1].
+    log_t = transition_from_counts([np.array([0, 1])], [np.array([0, 1])], 2, 2, smoothing=0.0)
+    t = np.exp(log_t)
+    np.testing.assert_allclose(t[1, 0], [0.0, 1.0])
+    np.testing.assert_allclose(t[0, 0], [1.0, 0.0])  # never visited under action 0: stays in place

@@ -60,3 +60,19 @@ def test_bad_input_is_refused_or_handled(table, tmp_path):
         Estimator.load(tmp_path / "junk.pkl")
     with pytest.raises(EstimatorError, match="no 'label' column"):
         m._targets(table.drop(columns=[c for c in ("label",) if c in table]), m._domain())
+
+
+def test_nan_at_the_start_of_a_run_holds_values_and_tares_on_the_first_sample(table):
+    from nistbench.estimation.features import run_features
+
+    m = Manual().fit()
+    run = table[table.run_id == table.run_id.iloc[0]].sort_values("frame")
+    clean_manual, clean_features = m.predict(run), run_features(run)
+    gappy = run.copy()
+    gappy.iloc[:3, gappy.columns.get_indexer(["fx_n_mean", "fy_n_mean", "fz_n_mean", "z_m"])] = np.nan
+    np.testing.assert_array_equal(m.predict(gappy)[3:], clean_manual[3:])
+    features = run_features(gappy)
+    assert not np.isnan(features).any()
+    # the tare comes from frame 3, the first force sample: force features match the clean run's up to the
+    # difference of the two tares (both in free space)
+    assert np.abs(features[5:, 2] - clean_features[5:, 2]).max() < 0.5

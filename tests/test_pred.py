@@ -79,6 +79,31 @@ def test_pred_needs_validation_frames_and_labels(split):
         PredMF(target="truth_state").fit(bad, val)
 
 
+def test_frames_with_an_unspecified_target_do_not_affect_the_classifier():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(300, 4))
+    target = (x[:, 0] > 0).astype(float)
+    target[::3] = np.nan  # states that leave the predicate unspecified
+    est = PredMF()
+    a, n = est._fit_predicate(x, target, np.ones(300), "p")
+    moved = x.copy()
+    moved[::3] = rng.normal(50, 10, size=(100, 4))  # anything at all in the masked frames
+    b, _ = est._fit_predicate(moved, target, np.ones(300), "p")
+    assert n == 200
+    np.testing.assert_allclose(a.named_steps["logisticregression"].coef_,
+                               b.named_steps["logisticregression"].coef_)
+
+
+def test_unknown_actions_are_refused_and_a_missing_one_counts_as_prepare(split, fitted):
+    _, _, test = split
+    run = test[test.run_id == test.run_id.iloc[0]].copy()
+    with pytest.raises(EstimatorError, match="action 'Wiggle' is not one of the domain's"):
+        fitted.predict_proba(run.assign(action="Wiggle"))
+    first = run.sort_values("frame").iloc[:1]
+    np.testing.assert_allclose(fitted.predict_proba(first.assign(action=None)),
+                               fitted.predict_proba(first.assign(action="Prepare")))
+
+
 def test_flattened_classifiers_equal_scikit_learn_and_fallbacks_are_counted(fitted):
     x = np.random.default_rng(1).normal(size=(50, fitted.w_.shape[1]))
     reference = np.column_stack([fitted.classifiers_[p].decision_function(x) for p in fitted.predicates_])
@@ -87,3 +112,10 @@ def test_flattened_classifiers_equal_scikit_learn_and_fallbacks_are_counted(fitt
     assert sum(fitted.fallbacks_.values()) > 0
     n_pairs = len(fitted.predicates_) * len(fitted.states_) * len(fitted.actions_)
     assert len(fitted.observation_) == n_pairs
+    used = {"state": 0, "predicate": 0}
+    for (p, s, a), model in fitted.observation_.items():
+        if model is fitted.state_models_[p, s]:
+            used["state"] += 1
+        elif model is fitted.predicate_models_[p]:
+            used["predicate"] += 1
+    assert used == fitted.fallbacks_  # each fallback is the model the docs say it is

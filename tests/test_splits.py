@@ -37,6 +37,7 @@ def test_loto_holds_out_each_task_in_three_folds():
         assert f["task"] not in {TASK_OF[r] for r in f["train"] + f["val"]}
         assert (len(f["train"]), len(f["val"])) == (70, 35)
         assert not set(f["train"]) & set(f["val"])
+        assert set(f["train"]) | set(f["val"]) == {r for r in IDS if TASK_OF[r] != f["task"]}
 
 
 @pytest.mark.parametrize("protocol", splits.PROTOCOLS)
@@ -77,3 +78,11 @@ def test_splits_cli_writes_refuses_to_replace_and_names_short_tasks(tmp_path):
     result = runner.invoke(app, ["splits", str(tmp_path / "small"), "--out", str(tmp_path / "s2")])
     assert result.exit_code == 2 and "kfold needs at least 5 runs of every task" in result.output
     assert not (tmp_path / "s2").exists()
+
+
+def test_a_split_file_with_a_run_in_two_roles_is_refused(tmp_path):
+    folds = splits.make("kfold", IDS, [TASK_OF[r] for r in IDS])
+    folds[2]["train"].append(folds[2]["test"][0])
+    path = splits.write(tmp_path / "kfold.json", "x", "kfold", folds, seed=0)
+    with pytest.raises(DatasetError, match="fold 2 puts a run in two roles"):
+        splits.read(path)

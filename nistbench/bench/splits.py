@@ -94,6 +94,18 @@ def read(path: str | Path) -> dict:
         raise DatasetError(f"not valid JSON (line {exc.lineno})", path=path) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT or data.get("protocol") not in PROTOCOLS:
         raise DatasetError(f"not a split file (format {FORMAT!r}, protocol one of {PROTOCOLS})", path=path)
+    folds = data.get("folds")
+    if not isinstance(folds, list) or not folds:
+        raise DatasetError("a split file needs a non-empty list of folds", path=path)
+    everything = None
+    for i, fold in enumerate(folds):
+        roles = [set(fold.get(r, ())) for r in ("train", "val", "test")]
+        if any(a & b for j, a in enumerate(roles) for b in roles[j + 1:]):
+            raise DatasetError(f"fold {i} puts a run in two roles (train/val/test must be disjoint)", path=path)
+        union = set().union(*roles)
+        everything = union if everything is None else everything
+        if union != everything:
+            raise DatasetError(f"fold {i} does not cover the same runs as fold 0", path=path)
     return data
 
 

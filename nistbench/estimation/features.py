@@ -3,8 +3,8 @@
 ``MFFeatures`` is causal and stateful. Offline, ``run_features`` steps it over a run's rows; online, a tracker
 steps it one frame at a time. Both give the same numbers. Features (SI units):
 
-* the force tared on the run's first frame (free space, as the policy tares): mean fx, fy, fz over the frame's
-  interval, and the tared force norm;
+* the force tared on the run's first frame with a force sample (free space, as the policy tares): mean fx, fy,
+  fz over the frame's interval, and the tared force norm (0 until that frame);
 * the torque norm, mean over the interval;
 * the mean z velocity and lateral speed over the interval;
 * the displacement since contact: the tip's height below the height where the tared axial force first passed
@@ -45,19 +45,20 @@ class MFFeatures:
         self.z_hist: deque = deque(maxlen=self.window)
 
     def step(self, frame: Mapping) -> np.ndarray:
-        v = {}
+        v, finite = {}, {}
         for key in _INPUTS:
             try:
                 x = float(frame[key])
             except KeyError:
                 raise EstimatorError(f"motion/force features need the frames table's {key!r} column") from None
-            if np.isfinite(x):
+            finite[key] = bool(np.isfinite(x))
+            if finite[key]:
                 self.last[key] = x
             v[key] = self.last[key]
         f = np.array([v["fx_n_mean"], v["fy_n_mean"], v["fz_n_mean"]])
-        if self.tare is None:
-            self.tare = f.copy()
-        f = f - self.tare
+        if self.tare is None and all(finite[k] for k in ("fx_n_mean", "fy_n_mean", "fz_n_mean")):
+            self.tare = f.copy()  # the first frame with a force sample: free space at the run's start
+        f = f - self.tare if self.tare is not None else np.zeros(3)
         pos = np.array([v["x_m"], v["y_m"], v["z_m"]])
         if self.contact is None and f[2] > self.contact_force_n:
             self.contact = pos.copy()

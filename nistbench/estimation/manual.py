@@ -13,7 +13,8 @@ policy does. Per frame, in this order:
 * a tared axial force above half the contact threshold: ONSURFACE under MakeContact, SEARCHING otherwise;
 * else FREE.
 
-The belief puts ``1 - epsilon`` on that state, so log-likelihoods stay finite.
+The belief puts ``1 - epsilon`` on that state, so log-likelihoods stay finite. A missing sample (NaN) holds the
+signal's last value.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ class _ManualTracker(Tracker):
     def reset(self) -> None:
         self.tare: float | None = None
         self.contact_z: float | None = None
+        self.last_fz: float | None = None
+        self.last_z: float | None = None
 
     def step(self, frame: Mapping) -> np.ndarray:
         m = self.m
@@ -81,11 +84,15 @@ class _ManualTracker(Tracker):
             fz, z, action = float(frame["fz_n_mean"]), float(frame["z_m"]), frame["action"]
         except KeyError as exc:
             raise EstimatorError(f"Manual needs the frames table's {exc.args[0]!r} column") from None
-        if not (np.isfinite(fz) and np.isfinite(z)):
-            fz, z = (0.0 if not np.isfinite(fz) else fz), (z if np.isfinite(z) else np.inf)
-        if self.tare is None:
-            self.tare = fz  # the first frame: free space, like the policy's tare
-        force = fz - self.tare
+        # A missing sample (NaN) holds the signal's last value; the tare is the first force sample (free space).
+        fz = fz if np.isfinite(fz) else self.last_fz
+        z = z if np.isfinite(z) else self.last_z
+        self.last_fz, self.last_z = fz, z
+        if self.tare is None and fz is not None:
+            self.tare = fz
+        force = fz - self.tare if fz is not None else 0.0
+        if z is None:
+            return smoothed_one_hot(self.index["FREE"], len(m.states_), m.epsilon)
         task = TASKS.get(str(frame.get("task")))
         depth = task.depth if task is not None else m.default_depth_m
         if self.contact_z is None and action not in (None, "Prepare") and force > m.contact_force_n_:

@@ -71,8 +71,7 @@ class PredMF(Estimator):
         return table_features(frames, contact_force_n=self.contact_force_n, window=self.window)
 
     def _actions(self, frames: pd.DataFrame, domain) -> np.ndarray:
-        index = {a: i for i, a in enumerate(domain.actions)}
-        return np.array([index.get(a, 0) for a in frames["action"]], dtype=int)
+        return np.array([_action_index(a, domain.actions) for a in frames["action"]], dtype=int)
 
     def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> PredMF:
         if val_frames is None:
@@ -87,27 +86,21 @@ class PredMF(Estimator):
         weight = (len(y_tr) / (np.count_nonzero(counts) * np.maximum(counts, 1)))[y_tr]
         self.classifiers_, self.n_train_ = {}, {}
         for p in self.predicates_:
-            target = table[y_tr, p]
-            mask = ~np.isnan(target)
-            if len(np.unique(target[mask])) < 2:
-                raise EstimatorError(f"predicate {domain.predicates[p].name!r} has one value on every training "
-                                     f"frame where it is specified; the training runs need more states")
-            clf = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=2000))
-            clf.fit(x_tr[mask], target[mask].astype(int), logisticregression__sample_weight=weight[mask])
-            self.classifiers_[p] = clf
-            self.n_train_[domain.predicates[p].name] = int(mask.sum())
+            name = domain.predicates[p].name
+            self.classifiers_[p], self.n_train_[name] = self._fit_predicate(x_tr, table[y_tr, p], weight, name)
 
         self._compile_classifiers()
         x_va, va = self._features(val_frames)
         y_va, a_va = self._targets(va, domain), self._actions(va, domain)
         logits = self._logits(x_va)
-        self.observation_ = {}
+        self.observation_, self.state_models_, self.predicate_models_ = {}, {}, {}
         self.fallbacks_ = {"state": 0, "predicate": 0}
         for j, p in enumerate(self.predicates_):
-            broad = self._gmm(logits[:, j])
+            broad = self.predicate_models_[p] = self._gmm(logits[:, j])
             for s in range(len(self.states_)):
                 by_state = logits[y_va == s, j]
                 state_model = self._gmm(by_state) if len(by_state) >= self.min_samples else None
+                self.state_models_[p, s] = state_model
                 for a in range(len(self.actions_)):
                     h = logits[(y_va == s) & (a_va == a), j]
                     if len(h) >= self.min_samples:
@@ -152,6 +145,17 @@ class PredMF(Estimator):
             self.obs_lw_[a, j, s, :n], self.obs_mu_[a, j, s, :n], self.obs_var_[a, j, s, :n] = m.log_w, m.mu, m.var
         self.obs_lognorm_ = -0.5 * np.log(2 * np.pi * self.obs_var_)
 
+    def _fit_predicate(self, x: np.ndarray, target: np.ndarray, weight: np.ndarray, name: str):
+        """One predicate's classifier on the frames where its target is specified (NaN: left out, the masked
+        loss); returns it and the number of frames it saw."""
+        mask = ~np.isnan(target)
+        if len(np.unique(target[mask])) < 2:
+            raise EstimatorError(f"predicate {name!r} has one value on every training frame where it is "
+                                 f"specified; the training runs need more states")
+        clf = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=2000))
+        clf.fit(x[mask], target[mask].astype(int), logisticregression__sample_weight=weight[mask])
+        return clf, int(mask.sum())
+
     def _gmm(self, h: np.ndarray) -> _Gaussian1D:
         k = int(max(1, min(self.gmm_components, len(h) // self.min_samples)))
         gmm = GaussianMixture(n_components=k, reg_covar=self.reg_covar, random_state=self.random_state)
@@ -181,12 +185,22 @@ class PredMF(Estimator):
         return _PredTracker(self)
 
 
+def _action_index(action, actions: tuple[str, ...]) -> int:
+    """The primitive's index in the domain. A frame before the first primitive (no action) counts as the domain's
+    first action (Prepare: the robot has not started); an action the domain does not know is refused."""
+    if action is None or (isinstance(action, float) and np.isnan(action)):
+        return 0
+    try:
+        return actions.index(action)
+    except ValueError:
+        raise EstimatorError(f"action {action!r} is not one of the domain's ({', '.join(actions)})") from None
+
+
 class _PredTracker(Tracker):
     def __init__(self, est: PredMF) -> None:
         self.est = est
         self.features = MFFeatures(contact_force_n=est.contact_force_n, window=est.window)
         self.filter = OnlineFilter(est.log_prior_, est.log_transition_)
-        self.action_index = {a: i for i, a in enumerate(est.actions_)}
 
     def reset(self) -> None:
         self.features.reset()
@@ -194,6 +208,6 @@ class _PredTracker(Tracker):
 
     def step(self, frame: Mapping) -> np.ndarray:
         x = self.features.step(frame)[None, :]
-        a = self.action_index.get(frame.get("action"), 0)
+        a = _action_index(frame.get("action"), self.est.actions_)
         loglik = self.est._loglik(self.est._logits(x), np.array([a]))[0]
         return self.filter.step(loglik, a)

@@ -17,7 +17,8 @@ def _boundaries(states: np.ndarray, t_ns: np.ndarray) -> list[tuple[int, str]]:
 def agreement(dataset, a: LabelSet, b: LabelSet, *, order=None) -> dict:
     """Frame agreement, Cohen's kappa, per-state F1 of ``b`` against ``a`` over the runs both label, and the
     offsets of the boundaries: for each change of state in ``a``, the nearest change into the same state in
-    ``b`` of the same run (seconds, b minus a); a change with none in ``b`` is unmatched."""
+    ``b`` of the same run (b minus a, in seconds: the median of the signed offsets says whether ``b`` is early
+    or late; the others are of their absolute values); a change with none in ``b`` is unmatched."""
     runs = sorted(set(a.run_ids()) & set(b.run_ids()) & set(dataset.run_ids))
     if not runs:
         raise LabelError(f"{a.folder} and {b.folder} label no common run of {dataset.root}")
@@ -37,9 +38,10 @@ def agreement(dataset, a: LabelSet, b: LabelSet, *, order=None) -> dict:
     ya, yb = np.concatenate(ya).astype(object), np.concatenate(yb).astype(object)
     ya, yb = np.where(ya == None, "(none)", ya), np.where(yb == None, "(none)", yb)  # noqa: E711
     scores = frame_scores(ya, yb, order=order)
-    off = np.abs(np.array(offsets)) if offsets else np.array([np.nan])
+    signed = np.array(offsets) if offsets else np.array([np.nan])
+    off = np.abs(signed)
     return {"runs": len(runs), "frames": len(ya), "agreement": scores["accuracy"],
             "kappa": float(cohen_kappa_score(ya, yb)), "mean_f1": scores["mean_f1"],
             "per_state": scores["per_state"], "boundaries": len(offsets) + unmatched, "unmatched": unmatched,
             "offset_median_s": float(np.median(off)), "offset_mean_s": float(np.mean(off)),
-            "offset_max_s": float(np.max(off))}
+            "offset_max_s": float(np.max(off)), "offset_signed_median_s": float(np.median(signed))}
