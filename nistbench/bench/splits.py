@@ -12,7 +12,6 @@ scikit-learn's ``StratifiedKFold`` and ``LeaveOneGroupOut`` make the parts. The 
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.model_selection import LeaveOneGroupOut, StratifiedKFold
 
+from nistbench.atomic import write_atomic
 from nistbench.errors import DatasetError
 
 PROTOCOLS = ("kfold", "loto")
@@ -75,13 +75,8 @@ def make(protocol: str, run_ids: Sequence[str], tasks: Sequence[str], *, seed: i
 
 
 def write(path: str | Path, dataset: str, protocol: str, folds: list[dict], *, seed: int) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps({"format": FORMAT, "dataset": dataset, "protocol": protocol, "seed": seed,
-                               "folds": folds}, indent=1) + "\n")
-    os.replace(tmp, path)
-    return path
+    return write_atomic(path, json.dumps({"format": FORMAT, "dataset": dataset, "protocol": protocol,
+                                          "seed": seed, "folds": folds}, indent=1) + "\n")
 
 
 def read(path: str | Path) -> dict:

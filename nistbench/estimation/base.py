@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from nistbench import __version__
+from nistbench.atomic import write_atomic
 from nistbench.domain import Domain, load_domain
 from nistbench.errors import NistbenchError
 
@@ -121,13 +122,8 @@ class Estimator:
         return {k: v for k, v in vars(self).items() if not k.endswith("_")}
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump({"magic": _MAGIC, "version": __version__, "method": self.name, "estimator": self}, f)
-        tmp.replace(path)
-        return path
+        return write_atomic(path, pickle.dumps({"magic": _MAGIC, "version": __version__, "method": self.name,
+                                                "estimator": self}))
 
     @staticmethod
     def load(path: str | Path) -> Estimator:

@@ -110,8 +110,14 @@ class OnlineFilter:
         self.restarts = 0
 
     def step(self, log_likelihood, action: int) -> np.ndarray:
+        """The belief after this frame. Only the frame is checked here; the model was checked once, at
+        construction (a per-step check of the whole transition array would be O(A·S²) on the hot path)."""
         log_likelihood = np.asarray(log_likelihood, dtype=float)
-        _check(self.log_prior, self.log_transition, log_likelihood[None, :], np.array([action]))
+        if log_likelihood.shape != self.log_prior.shape or np.isnan(log_likelihood).any():
+            raise ValueError(f"log_likelihood must be {self.log_prior.shape[0]} numbers without NaN, got "
+                             f"shape {log_likelihood.shape}")
+        if not 0 <= action < self._transition.shape[0]:
+            raise ValueError(f"actions must index the {self._transition.shape[0]} transition matrices")
         if self.log_belief is None:
             predicted = self.log_prior
         else:

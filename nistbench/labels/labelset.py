@@ -18,7 +18,6 @@ rename; a file that would be replaced is kept as ``<run_id>.yaml.bak``.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
+from nistbench.atomic import write_atomic
 from nistbench.domain import Domain
 from nistbench.errors import NistbenchError
 
@@ -152,22 +152,12 @@ def write(path: str | Path, labels: RunLabels) -> Path:
     """Write atomically; an existing file with other content is kept as ``.bak`` first."""
     path = Path(path)
     text = to_text(labels)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists():
         old = path.read_text()
         if old == text:
             return path
-        backup = path.with_name(path.name + ".bak")
-        tmp = backup.with_name(backup.name + ".tmp")
-        tmp.write_text(old)
-        os.replace(tmp, backup)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+        write_atomic(path.with_name(path.name + ".bak"), old)
+    return write_atomic(path, text)
 
 
 class LabelSet:

@@ -12,13 +12,13 @@ from __future__ import annotations
 import concurrent.futures as cf
 import dataclasses
 import multiprocessing
-import os
 import signal
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
+from nistbench.atomic import write_atomic
 from nistbench.errors import SimError
 from nistbench.sim.config import SimConfig
 from nistbench.sim.tasks import TASKS, resolve_tasks
@@ -161,12 +161,9 @@ def _check_folder(out_dir: Path, definition: DatasetDefinition, *, overwrite: bo
 
 
 def _write_definition(out_dir: Path, definition: DatasetDefinition) -> None:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / f".{DEFINITION_FILE}.tmp"
     header = ("# Resolved dataset definition (every setting): nistbench record --definition THIS_FILE "
               "regenerates these runs.\n")
-    tmp.write_text(header + yaml.safe_dump(definition.to_dict(), sort_keys=False))
-    os.replace(tmp, out_dir / DEFINITION_FILE)
+    write_atomic(out_dir / DEFINITION_FILE, header + yaml.safe_dump(definition.to_dict(), sort_keys=False))
 
 
 @dataclass

@@ -79,8 +79,7 @@ def failure_reason(states: list[str], endings: list[tuple[str, str]], gripped: b
 
 def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                  config: SimConfig = SimConfig(), domain: Domain | None = None, render: bool = True,
-                 overwrite: bool = False, extra_config: dict | None = None,
-                 setup: RunSetup | None = None) -> RunResult:
+                 overwrite: bool = False, setup: RunSetup | None = None) -> RunResult:
     """Simulate one run; write it to ``path`` (``.mcap``) unless ``path`` is None (physics and truth only).
     ``render=False`` leaves out the camera stream (benchmarks). ``setup`` replaces the randomization drawn from
     the seed (the noise streams still come from the seed)."""
@@ -112,7 +111,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
         run_info = RunInfo(run_id=run_id, task=spec.name, source="sim", seed=seed, start_time_ns=T0_NS)
         source_config = {"source": "sim", "seed": seed, "task": spec.name, "toolkit_version": __version__,
                          "mujoco_version": plant.mujoco.__version__, "config": config.to_dict(),
-                         "setup": setup.describe(), **(extra_config or {})}
+                         "setup": setup.describe()}
         recorder = Recorder(path, run=run_info, task=spec.info, domain=domain, source_config=source_config,
                             clock="stamp", overwrite=overwrite, jpeg_quality=config.jpeg_quality)
         recorder.camera_info(T0_NS, width=config.image_px, height=config.image_px, k=plant.camera_matrix())
