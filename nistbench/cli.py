@@ -364,5 +364,48 @@ def labels_agree(
     out.print(table)
 
 
+backbone_app = typer.Typer(help="Image backbones: pretrain the shipped SimCLR network, inspect a checkpoint.",
+                           no_args_is_help=True)
+app.add_typer(backbone_app, name="backbone")
+
+
+@backbone_app.command("pretrain")
+def backbone_pretrain(
+    out_path: Annotated[Path, typer.Option("--out", help="Weights file to write.")]
+    = Path("nistbench/estimation/weights/nist-simclr.pt"),
+    data: Annotated[Path, typer.Option(help="Folder for the pretraining runs (recorded, or resumed).")]
+    = Path("data/nist-simclr-pretrain"),
+    epochs: Annotated[int, typer.Option(min=1, help="SimCLR epochs.")] = 25,
+    jobs: Annotated[int, typer.Option(min=1, help="Simulation worker processes.")] = 2,
+) -> None:
+    """Record the pretraining runs (seeds disjoint from the benchmark datasets) and train the backbone with
+    SimCLR; the defaults reproduce the shipped weights."""
+    from nistbench.estimation.simclr import SimCLRConfig, pretrain_backbone
+
+    try:
+        path = pretrain_backbone(out_path, dataset_dir=data, config=SimCLRConfig(epochs=epochs), jobs=jobs,
+                                 progress=True, log=out.print)
+    except NistbenchError as exc:
+        _fail(exc)
+    out.print(f"wrote {path}")
+
+
+@backbone_app.command("info")
+def backbone_info(spec: Annotated[str, typer.Argument(help="'nist-simclr' or a checkpoint file.")] = "nist-simclr"
+                  ) -> None:
+    """Architecture, embedding size, input size and provenance of a backbone."""
+    from nistbench.estimation.backbone import load_backbone
+
+    try:
+        b = load_backbone(spec)
+    except NistbenchError as exc:
+        _fail(exc)
+    out.print(f"{b.name}: {b.info.get('architecture', 'small-resnet')}, embedding {b.dim}, input {b.input_px} px, "
+              f"fingerprint {b.fingerprint}")
+    for key in ("method", "images", "final_loss", "train_seconds", "command"):
+        if key in b.info:
+            out.print(f"  {key}: {b.info[key]}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(app())

@@ -19,6 +19,8 @@ def track(items: Iterable[T], description: str, *, total: int | None = None, ena
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                TextColumn("eta"), TimeRemainingColumn())
     with Progress(*columns, console=Console(stderr=True), transient=False) as progress:
+        if total is None and hasattr(items, "__len__"):
+            total = len(items)
         task = progress.add_task(description, total=total)
         for item in items:
             yield item

@@ -65,3 +65,20 @@ def make_run(tmp_path, domain):
         return path, s
 
     return make
+
+
+@pytest.fixture(scope="session")
+def estimation_split(tmp_path_factory):
+    """(dataset, train, val, test) frames of a quick simulated dataset (4 tasks x 3 runs, 64 px), with image
+    embeddings of the shipped backbone and one augmented view; run k of each task: 0 train, 1 val, 2 test."""
+    from nistbench.dataset import Dataset, frames
+    from nistbench.estimation.embeddings import with_embeddings
+    from nistbench.sim.dataset import DatasetDefinition, quick, record_dataset
+
+    out = tmp_path_factory.mktemp("estimation") / "d"
+    d = quick(DatasetDefinition()).replace(tasks=("usb", "dsub", "rect-8x7mm", "round-16mm"), runs_per_task=3)
+    record_dataset(out, d, jobs=2)
+    ds = Dataset.open(out)
+    t = with_embeddings(frames(ds), ds, views=1)
+    k = t.run_id.astype(str).str[-1].astype(int)
+    return ds, t[k == 0], t[k == 1], t[k == 2]

@@ -1,4 +1,4 @@
-"""Pred-MF: masked predicate targets, normalized GMM likelihoods, the filter, online == offline, save/load."""
+"""Pred and its parts: masked predicate targets, normalized GMM likelihoods, fallbacks, the filter."""
 
 from __future__ import annotations
 
@@ -6,21 +6,15 @@ import numpy as np
 import pytest
 from sklearn.mixture import GaussianMixture
 
-from nistbench.bench.metrics import frame_scores
-from nistbench.dataset import Dataset, frames
-from nistbench.estimation.base import Estimator, EstimatorError, create
-from nistbench.estimation.pred import PredMF, _Gaussian1D
-from nistbench.sim.dataset import DatasetDefinition, quick, record_dataset
+from nistbench.estimation.base import EstimatorError, create
+from nistbench.estimation.observation import Gaussian1D
+from nistbench.estimation.pred import PredMF
+from nistbench.estimation.predicates import PredicateClassifiers
 
 
 @pytest.fixture(scope="module")
-def split(tmp_path_factory):
-    out = tmp_path_factory.mktemp("pred") / "d"
-    d = quick(DatasetDefinition()).replace(tasks=("usb", "dsub", "rect-8x7mm", "round-16mm"), runs_per_task=3)
-    record_dataset(out, d, jobs=2)
-    t = frames(Dataset.open(out))
-    k = t.run_id.str[-1].astype(int)  # run k of each task: 0 train, 1 validation, 2 test
-    return t[k == 0], t[k == 1], t[k == 2]
+def split(estimation_split):
+    return estimation_split[1:]
 
 
 @pytest.fixture(scope="module")
@@ -43,29 +37,9 @@ def test_unspecified_predicates_are_masked_out_of_training(split, fitted, domain
 def test_gmm_densities_are_normalized():
     rng = np.random.default_rng(0)
     h = np.concatenate([rng.normal(-3, 0.5, 200), rng.normal(2, 1.0, 100)])
-    g = _Gaussian1D(GaussianMixture(2, random_state=0).fit(h.reshape(-1, 1)))
+    g = Gaussian1D(GaussianMixture(2, random_state=0).fit(h.reshape(-1, 1)))
     x = np.linspace(-15, 15, 30001)
     assert np.trapezoid(np.exp(g.logpdf(x)), x) == pytest.approx(1.0, abs=1e-6)
-
-
-def test_pred_mf_beats_chance_online_equals_offline_and_round_trips(split, fitted, tmp_path):
-    _, _, test = split
-    y_true, y_pred = [], []
-    for _, run in test.groupby("run_id"):
-        b = fitted.predict_proba(run)
-        assert np.allclose(b.sum(axis=1), 1.0) and not np.isnan(b).any()
-        y_true.append(run.sort_values("frame").truth_state.to_numpy())
-        y_pred.append(fitted.predict(run))
-    scores = frame_scores(np.concatenate(y_true), np.concatenate(y_pred))
-    assert scores["accuracy"] > 0.6  # chance over 7 states is 0.14
-
-    run = test[test.run_id == test.run_id.iloc[0]]
-    offline = fitted.predict_proba(run)
-    tracker = fitted.online()
-    online = np.array([tracker.step(r) for r in run.sort_values("frame").to_dict("records")])
-    np.testing.assert_allclose(online, offline, atol=1e-9)
-    loaded = Estimator.load(fitted.save(tmp_path / "pred.pkl"))
-    np.testing.assert_array_equal(loaded.predict_proba(run), offline)
 
 
 def test_pred_needs_validation_frames_and_labels(split):
@@ -84,14 +58,16 @@ def test_frames_with_an_unspecified_target_do_not_affect_the_classifier():
     x = rng.normal(size=(300, 4))
     target = (x[:, 0] > 0).astype(float)
     target[::3] = np.nan  # states that leave the predicate unspecified
-    est = PredMF()
-    a, n = est._fit_predicate(x, target, np.ones(300), "p")
+    # the classifier sees the frame's target through its state: give each frame its own "state"
+    table = np.where(np.isnan(target), np.nan, target)[:, None]
+    idx = np.arange(300)
+    a = PredicateClassifiers().fit(x, idx, table, ["p"])
     moved = x.copy()
     moved[::3] = rng.normal(50, 10, size=(100, 4))  # anything at all in the masked frames
-    b, _ = est._fit_predicate(moved, target, np.ones(300), "p")
-    assert n == 200
-    np.testing.assert_allclose(a.named_steps["logisticregression"].coef_,
-                               b.named_steps["logisticregression"].coef_)
+    b = PredicateClassifiers().fit(moved, idx, table, ["p"])
+    assert a.n_train_["p"] == 200
+    np.testing.assert_allclose(a.w_, b.w_)
+    np.testing.assert_allclose(a.b_, b.b_)
 
 
 def test_unknown_actions_are_refused_and_a_missing_one_counts_as_prepare(split, fitted):
@@ -105,17 +81,19 @@ def test_unknown_actions_are_refused_and_a_missing_one_counts_as_prepare(split, 
 
 
 def test_flattened_classifiers_equal_scikit_learn_and_fallbacks_are_counted(fitted):
-    x = np.random.default_rng(1).normal(size=(50, fitted.w_.shape[1]))
-    reference = np.column_stack([fitted.classifiers_[p].decision_function(x) for p in fitted.predicates_])
-    np.testing.assert_allclose(fitted._logits(x), reference, atol=1e-9)
+    clf = fitted.classifiers_["motion-force"]
+    x = np.random.default_rng(1).normal(size=(50, clf.w_.shape[1]))
+    reference = np.column_stack([p.decision_function(x) for p in clf.pipelines_])
+    np.testing.assert_allclose(clf.logits(x), reference, atol=1e-9)
     # Few validation frames: many (state, action) pairs fall back to the state's or the predicate's model.
-    assert sum(fitted.fallbacks_.values()) > 0
-    n_pairs = len(fitted.predicates_) * len(fitted.states_) * len(fitted.actions_)
-    assert len(fitted.observation_) == n_pairs
+    obs = fitted.observation_
+    assert sum(obs.fallbacks_.values()) > 0
+    n_pairs = len(fitted.predicates_["motion-force"]) * len(fitted.states_) * len(fitted.actions_)
+    assert len(obs.models_) == n_pairs
     used = {"state": 0, "predicate": 0}
-    for (p, s, a), model in fitted.observation_.items():
-        if model is fitted.state_models_[p, s]:
+    for (p, s, a), model in obs.models_.items():
+        if model is obs.state_models_[p, s]:
             used["state"] += 1
-        elif model is fitted.predicate_models_[p]:
+        elif model is obs.predicate_models_[p]:
             used["predicate"] += 1
-    assert used == fitted.fallbacks_  # each fallback is the model the docs say it is
+    assert used == obs.fallbacks_  # each fallback is the model the docs say it is

@@ -1,2 +1,5 @@
-"""State estimation: the estimator API and registry (``base``), the discrete Bayes filter (``filter``), causal
-motion/force features (``features``), and the methods: ``manual`` (Manual) and ``pred`` (Pred-MF)."""
+"""State estimation: the estimator API and registry (``base``), the discrete Bayes filter (``filter``), the inputs
+(``features``: causal motion/force features; ``backbone``, ``simclr``, ``embeddings``: the frozen image backbone,
+its SimCLR pretraining and the cached embeddings), the parts of Pred (``predicates``: masked logistic
+regressions; ``observation``: the GMM observation model), and the methods: ``pred`` (Pred, Pred-MF,
+Pred-Image), ``state`` (State, State-MF, State-Image), ``histogram_filter`` (Filter), ``manual`` (Manual)."""

@@ -40,19 +40,34 @@ def register(cls: type[Estimator]) -> type[Estimator]:
     return cls
 
 
-METHOD_MODULES = ("nistbench.estimation.manual", "nistbench.estimation.pred")  # each registers its methods
+METHOD_MODULES = ("nistbench.estimation.manual", "nistbench.estimation.pred", "nistbench.estimation.state",
+                  "nistbench.estimation.histogram_filter")  # each registers its methods
+
+
+PAPER_METHODS = ("Pred", "State", "Filter", "Manual", "Pred-Image", "Pred-MF", "State-Image", "State-MF")
+
+
+def methods() -> list[str]:
+    """Every registered method name, the paper's eight first, in the paper's order."""
+    import importlib
+
+    for module in METHOD_MODULES:
+        importlib.import_module(module)
+    return [m for m in PAPER_METHODS if m in REGISTRY] + sorted(set(REGISTRY) - set(PAPER_METHODS))
+
+
+def resolve_method(name: str) -> str:
+    """A method's registered name from any spelling of its case (``pred`` -> ``Pred``)."""
+    known = methods()
+    by_lower = {m.lower(): m for m in known}
+    if name.lower() not in by_lower:
+        raise EstimatorError(f"unknown method {name!r}; methods are {', '.join(known)}")
+    return by_lower[name.lower()]
 
 
 def create(name: str, **params) -> Estimator:
-    """An estimator by its registered (paper) name, with these constructor parameters."""
-    if name not in REGISTRY:
-        import importlib
-
-        for module in METHOD_MODULES:
-            importlib.import_module(module)
-    if name not in REGISTRY:
-        raise EstimatorError(f"unknown method {name!r}; methods are {', '.join(sorted(REGISTRY))}")
-    return REGISTRY[name](**params)
+    """An estimator by its registered (paper) name, any case, with these constructor parameters."""
+    return REGISTRY[resolve_method(name)](**params)
 
 
 class Tracker:

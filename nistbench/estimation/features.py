@@ -87,3 +87,42 @@ def table_features(frames: pd.DataFrame, **params) -> tuple[np.ndarray, pd.DataF
     ordered = frames.sort_values(["run_id", "frame"], kind="stable")
     parts = [run_features(g, **params) for _, g in ordered.groupby("run_id", sort=False)]
     return (np.concatenate(parts) if parts else np.zeros((0, len(NAMES)))), ordered
+
+
+# --- image features: the frozen backbone's embedding (nistbench.estimation.embeddings) --------------------------
+
+MODALITIES = ("motion-force", "visual")  # the domain's predicate kinds, and the estimators' inputs
+
+
+def image_features(frames: pd.DataFrame, *, view: int = 0, fingerprint: str | None = None) -> np.ndarray:
+    """(T, D) embeddings of the frames' images (``emb:*`` columns, or augmented view ``aug<view>:*``)."""
+    from nistbench.estimation.embeddings import embedding_columns, image_dim
+
+    dim = image_dim(frames)
+    if dim == 0:
+        raise EstimatorError("the frames have no image embeddings (emb:* columns); add them with "
+                             "nistbench.estimation.embeddings.with_embeddings(frames, dataset)")
+    got = frames.attrs.get("backbone")
+    if fingerprint is not None and got is not None and got != fingerprint:
+        raise EstimatorError(f"the frames' embeddings come from backbone {got}, the estimator's is {fingerprint}")
+    cols = embedding_columns(dim, view)
+    if cols[0] not in frames:
+        raise EstimatorError(f"the frames have no augmented view {view} (aug{view}:* columns)")
+    x = frames[cols].to_numpy(np.float64)
+    if not np.isfinite(x).all():
+        raise EstimatorError(f"{int((~np.isfinite(x)).any(axis=1).sum())} frame(s) have non-finite image "
+                             f"embeddings")
+    return x
+
+
+def table_inputs(frames: pd.DataFrame, modalities: tuple[str, ...], *, fingerprint: str | None = None,
+                 **mf_params) -> tuple[dict[str, np.ndarray], pd.DataFrame]:
+    """Each modality's (T, F) features of a frames table, and the table in the same (run, frame) order."""
+    ordered = frames.sort_values(["run_id", "frame"], kind="stable") if "run_id" in frames else \
+        frames.sort_values("frame", kind="stable")
+    x = {}
+    if "motion-force" in modalities:
+        x["motion-force"] = table_features(ordered, **mf_params)[0]
+    if "visual" in modalities:
+        x["visual"] = image_features(ordered, fingerprint=fingerprint)
+    return x, ordered

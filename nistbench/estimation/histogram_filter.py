@@ -1,0 +1,239 @@
+"""Filter: a differentiable histogram filter with categorical normalization (Zachares et al. 2020), the
+paper's filtering baseline.
+
+Per modality m, an encoder (MLP on the standardized features) gives logits q_m over ``n_observations``
+observation classes o, and a learned table W_m (O, S) gives the observation model O_m(o | s) = softmax_o
+W_m[:, s] (normalized over observations: the "categorical normalization"). The likelihood of a state is
+
+    L_m(s) = Σ_o O_m(o | s) · softmax(q_m)(o),        log L(s) = Σ_m log L_m(s)   (the paper's fusion)
+
+and the belief update is b_t = softmax_s(log Σ_s' T(s | s', a_t) b_{t-1}(s') + log L_t(s)), with
+b_0 = softmax(log b_0^prior + log L_0). T (per action) and the prior are learned too: softmax rows of logits
+initialized from the training runs' visit counts (as Pred's), with transitions that are neither allowed by
+the domain nor seen in training held at zero.
+
+**Training** is end to end on sequences of ``sequence_length`` (10) frames with the NLL of the true state at
+every step. Sequences are drawn so that each state present in training is the anchor of an equal share of
+them (a window that contains a frame of that state): every state is present in at least 1/|S| of the
+sequences, the paper's sampling. A window that starts at a run's first frame starts from the prior; a later
+one from the uniform belief. Each sequence reads one image view (clean or one augmented ``aug<v>``) for all
+its frames: the same image augmentation within one sequence. ``TRAINING``'s Adam settings, 10 epochs of
+N / 10 sequences, batch 64; the epoch with the best validation mean F1 is kept. Inference runs
+``forward_filter`` with the learned tables on a float64 copy of the encoders.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import pandas as pd
+from sklearn.metrics import f1_score
+
+from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
+from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, seed_torch
+from nistbench.estimation.features import MODALITIES
+from nistbench.estimation.filter import OnlineFilter, forward_filter
+from nistbench.estimation.pred import FrameInputs, action_indices, action_index, backbone_fingerprint, \
+    counted_filter
+from nistbench.estimation.state import _Encoded, modality_inputs
+
+_BLOCKED = -1e4  # logit of a transition held at zero (finite: no NaN gradients)
+
+
+def draw_sequences(by_state: dict[int, np.ndarray], n: int, rng: np.random.Generator) -> np.ndarray:
+    """n window indices: the states present take turns as anchors (a shuffled round robin), and each anchor
+    draws a window that holds it, so every state is in at least floor(n / |S|) of the sequences."""
+    present = np.array(sorted(by_state))
+    anchors = np.resize(rng.permutation(present), n)
+    seq = np.array([by_state[s][rng.integers(len(by_state[s]))] for s in anchors])
+    rng.shuffle(seq)
+    return seq
+
+
+@register
+class HistogramFilter(Estimator):
+    name = "Filter"
+    modalities: tuple[str, ...] = MODALITIES
+
+    def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
+                 backbone: str = "nist-simclr", n_observations: int = 16, hidden: int = 64,
+                 sequence_length: int = 10, epochs: int = TRAINING["epochs"],
+                 batch_size: int = TRAINING["batch_size"], lr: float = TRAINING["lr"],
+                 weight_decay: float = TRAINING["weight_decay"], smoothing: float = 1.0,
+                 contact_force_n: float = 1.5, window: int = 5):
+        super().__init__(domain=domain, target=target, random_state=random_state)
+        self.backbone = backbone
+        self.n_observations = n_observations
+        self.hidden = hidden
+        self.sequence_length = sequence_length
+        self.epochs = epochs
+        self.batch_size = batch_size
+        self.lr = lr
+        self.weight_decay = weight_decay
+        self.smoothing = smoothing
+        self.contact_force_n = contact_force_n
+        self.window = window
+
+    # --- training ---------------------------------------------------------------------------------------------
+
+    def _windows(self, runs: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+        """Start indices of every window of L frames inside one run, and for each state the windows holding it."""
+        L = self.sequence_length
+        starts = []
+        for r in np.unique(runs):
+            idx = np.flatnonzero(runs == r)
+            starts.extend(range(idx[0], idx[-1] - L + 2))
+        starts = np.array(starts, dtype=int)
+        if not len(starts):
+            raise EstimatorError(f"the Filter trains on sequences of {L} frames; no training run is that long")
+        windows = y[starts[:, None] + np.arange(L)]  # (W, L)
+        return starts, {s: np.flatnonzero((windows == s).any(axis=1)) for s in np.unique(y)}
+
+    def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> HistogramFilter:
+        domain = self._domain()
+        S, A, L, K = len(domain.states), len(domain.actions), self.sequence_length, self.n_observations
+        self.states_, self.actions_ = domain.state_names, domain.actions
+        self.fingerprint_ = backbone_fingerprint(self.backbone) if "visual" in self.modalities else None
+        x, tr = modality_inputs(self, train_frames, views=True)
+        y, a = self._targets(tr, domain), action_indices(tr, domain.actions)
+        self.image_dim_ = x["visual"][0].shape[1] if "visual" in x else 0
+        runs = tr["run_id"].astype(str).to_numpy()
+        first = np.r_[True, runs[1:] != runs[:-1]]  # a run's first frame
+        starts, by_state = self._windows(runs, y)
+
+        torch = seed_torch(self.random_state)
+        rng = np.random.default_rng(self.random_state)
+        enc = _Encoded(self, x, self.hidden, self.hidden)
+        self.standardizers_ = enc.standardizers
+        heads = torch.nn.ModuleDict({k: torch.nn.Linear(self.hidden, K) for k in enc.encoders})
+        log_t0, log_p0 = counted_filter(self, tr, domain, self.smoothing)
+        blocked = torch.as_tensor(~np.isfinite(log_t0))
+        params = torch.nn.ParameterDict({
+            **{f"W_{k}": torch.nn.Parameter(0.01 * torch.randn(K, S)) for k in enc.encoders},
+            "T": torch.nn.Parameter(torch.as_tensor(np.where(np.isfinite(log_t0), log_t0, 0.0), dtype=torch.float32)),
+            "prior": torch.nn.Parameter(torch.as_tensor(log_p0, dtype=torch.float32)),
+        })
+        model = torch.nn.ModuleDict({"encoders": enc.encoders, "heads": heads, "params": params})
+        opt = torch.optim.Adam(model.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        z = {m: np.stack([self.standardizers_[m](v) for v in x[m]]) if m == "visual" else self.standardizers_[m](x[m])
+             for m in self.modalities}
+        val = None
+        if val_frames is not None and len(val_frames):
+            xv, va = modality_inputs(self, val_frames)
+            rv = va["run_id"].astype(str).to_numpy()
+            val = (self._standardized(xv), self._targets(va, domain), action_indices(va, domain.actions),
+                   np.flatnonzero(np.r_[True, rv[1:] != rv[:-1]]))
+
+        n_seq = max(self.batch_size, len(y) // L)
+        self.history_, best = [], (-np.inf, None)
+        for epoch in range(self.epochs):
+            model.train()
+            seq = draw_sequences(by_state, n_seq, rng)
+            losses = []
+            for i in range(0, n_seq, self.batch_size):
+                win = starts[seq[i:i + self.batch_size]][:, None] + np.arange(L)  # (B, L) frame indices
+                B = len(win)
+                loglik = 0.0
+                for m in self.modalities:
+                    key = m.replace("-", "_")
+                    if m == "visual":
+                        views = rng.integers(0, len(z[m]), size=B)  # one view per sequence
+                        arr = z[m][views[:, None], win]
+                    else:
+                        arr = z[m][win]
+                    q = heads[key](enc.encoders[key](torch.as_tensor(arr, dtype=torch.float32)))  # (B, L, K)
+                    log_o = torch.log_softmax(params[f"W_{key}"], dim=0)  # (K, S): normalized over o
+                    loglik = loglik + torch.logsumexp(torch.log_softmax(q, -1)[..., None] + log_o, dim=-2)
+                log_t = torch.log_softmax(params["T"].masked_fill(blocked, _BLOCKED), dim=-1)  # (A, S, S)
+                log_prior = torch.log_softmax(params["prior"], dim=0)
+                at, yt = torch.as_tensor(a[win]), torch.as_tensor(y[win])
+                start_prior = torch.as_tensor(first[win[:, 0]])[:, None]
+                b = torch.log_softmax(torch.where(start_prior, log_prior, 0.0) + loglik[:, 0], dim=-1)
+                nll = -b.gather(1, yt[:, :1])
+                for t in range(1, L):
+                    pred = torch.logsumexp(b[:, :, None] + log_t[at[:, t]], dim=1)  # (B, S)
+                    b = torch.log_softmax(pred + loglik[:, t], dim=-1)
+                    nll = nll - b.gather(1, yt[:, t:t + 1])
+                loss = nll.mean() / L
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                losses.append(loss.item())
+            self._export(model, blocked)
+            score = None
+            if val is not None:
+                zv, yv, av, cuts = val
+                ll = self._loglik(zv)
+                pred = np.concatenate([np.argmax(forward_filter(self.log_prior_, self.log_transition_, ll[i:j],
+                                                                av[i:j]), axis=1)
+                                       for i, j in zip(cuts, np.r_[cuts[1:], len(yv)])])
+                score = float(f1_score(val[1], pred, average="macro"))
+                if score > best[0]:
+                    best = (score, self._exported())
+            self.history_.append({"epoch": epoch, "loss": float(np.mean(losses)), "val_mean_f1": score})
+        if best[1] is not None:
+            self._restore(best[1])
+            self.best_epoch_ = int(np.argmax([h["val_mean_f1"] for h in self.history_]))
+        else:
+            self.best_epoch_ = self.epochs - 1
+        return self
+
+    def _export(self, model, blocked) -> None:
+        """The learned networks and tables as float64 numpy (inference)."""
+        enc, heads, params = model["encoders"], model["heads"], model["params"]
+        self.encoders_ = {}
+        for m in self.modalities:
+            key = m.replace("-", "_")
+            self.encoders_[m] = (NumpyMLP(list(enc[key]) + [heads[key]]),
+                                 log_softmax(params[f"W_{key}"].detach().double().numpy(), axis=0))
+        t = params["T"].detach().double().numpy()
+        self.log_transition_ = log_softmax(np.where(blocked.numpy(), _BLOCKED, t), axis=-1)
+        self.log_transition_[blocked.numpy()] = -np.inf
+        self.log_prior_ = log_softmax(params["prior"].detach().double().numpy())
+
+    def _exported(self):
+        return self.encoders_, self.log_transition_, self.log_prior_
+
+    def _restore(self, state) -> None:
+        self.encoders_, self.log_transition_, self.log_prior_ = state
+
+    # --- inference --------------------------------------------------------------------------------------------
+
+    def _loglik(self, z: dict[str, np.ndarray]) -> np.ndarray:
+        """(T, S) Σ_m log Σ_o O_m(o | s) softmax(q_m)(o)."""
+        total = 0.0
+        for m in self.modalities:
+            net, log_o = self.encoders_[m]
+            lq = log_softmax(net(z[m]))[:, :, None] + log_o[None]  # (T, O, S)
+            mx = lq.max(axis=1, keepdims=True)
+            total = total + (mx + np.log(np.exp(lq - mx).sum(axis=1, keepdims=True)))[:, 0]
+        return total
+
+    def _standardized(self, x: dict) -> dict:
+        return {m: self.standardizers_[m](v[0] if m == "visual" else v) for m, v in x.items()}
+
+    def predict_proba(self, run_frames: pd.DataFrame) -> np.ndarray:
+        x, ordered = modality_inputs(self, self._one_run(run_frames))
+        actions = action_indices(ordered, self.actions_)
+        return forward_filter(self.log_prior_, self.log_transition_, self._loglik(self._standardized(x)), actions)
+
+    def online(self) -> Tracker:
+        return _FilterTracker(self)
+
+
+class _FilterTracker(Tracker):
+    def __init__(self, est: HistogramFilter) -> None:
+        self.est = est
+        self.inputs = FrameInputs(est.modalities, contact_force_n=est.contact_force_n, window=est.window,
+                                  backbone=est.backbone, fingerprint=est.fingerprint_, image_dim=est.image_dim_)
+        self.filter = OnlineFilter(est.log_prior_, est.log_transition_)
+
+    def reset(self) -> None:
+        self.inputs.reset()
+        self.filter.reset()
+
+    def step(self, frame: Mapping) -> np.ndarray:
+        a = action_index(frame.get("action"), self.est.actions_)
+        x = {m: (v if m != "visual" else [v]) for m, v in self.inputs(frame).items()}
+        return self.filter.step(self.est._loglik(self.est._standardized(x))[0], a)

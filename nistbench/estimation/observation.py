@@ -1,0 +1,95 @@
+"""The GMM observation model: p(h_p | s, a) for each predicate p, state s and action a.
+
+Each density is a scikit-learn ``GaussianMixture`` over the predicate classifier's logit h_p, fitted on the
+**validation** frames of (s, a): K = min(n_components, n / min_samples) components, ``reg_covar`` added to the
+variances. The predicates are independent given the state, so the frame's log-likelihood is
+
+    log O(o | s, a) = Σ_p log p(h_p(o) | s, a).
+
+**Fallback** for pairs with too few frames: with fewer than ``min_samples`` validation frames of (s, a), the
+density is fitted on all of s's validation frames under any action; with fewer than ``min_samples`` of s, on
+all validation frames, which makes p uninformative about s. ``fallbacks_`` counts each case.
+
+The fitted mixtures are flattened into (A, P, S, K) arrays, so a frame costs a few vector operations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.mixture import GaussianMixture
+
+
+class Gaussian1D:
+    """A fitted 1-d GaussianMixture's parameters and log density."""
+
+    def __init__(self, gmm: GaussianMixture) -> None:
+        self.log_w = np.log(gmm.weights_)
+        self.mu = gmm.means_[:, 0]
+        self.var = gmm.covariances_.reshape(-1)
+
+    def logpdf(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)[..., None]
+        comp = self.log_w - 0.5 * (np.log(2 * np.pi * self.var) + (x - self.mu) ** 2 / self.var)
+        m = comp.max(axis=-1, keepdims=True)
+        return (m + np.log(np.exp(comp - m).sum(axis=-1, keepdims=True)))[..., 0]
+
+
+class GMMObservationModel:
+    """Fitted: ``models_[p, s, a]`` (Gaussian1D), ``state_models_[p, s]`` (or None), ``predicate_models_[p]``,
+    ``fallbacks_`` ({"state": n, "predicate": n}), and the compiled arrays."""
+
+    def __init__(self, *, n_components: int = 2, min_samples: int = 20, reg_covar: float = 1e-2,
+                 random_state: int | None = 0) -> None:
+        self.n_components = n_components
+        self.min_samples = min_samples
+        self.reg_covar = reg_covar
+        self.random_state = random_state
+
+    def _gmm(self, h: np.ndarray) -> Gaussian1D:
+        k = int(max(1, min(self.n_components, len(h) // self.min_samples)))
+        if np.ptp(h) < 1e-9:  # a constant logit (a predicate seen with one value only): one component
+            k = 1
+        gmm = GaussianMixture(n_components=k, reg_covar=self.reg_covar, random_state=self.random_state)
+        return Gaussian1D(gmm.fit(np.asarray(h, dtype=float).reshape(-1, 1)))
+
+    def fit(self, logits: np.ndarray, states: np.ndarray, actions: np.ndarray, n_states: int,
+            n_actions: int) -> GMMObservationModel:
+        """``logits`` (T, P) of the validation frames, their ``states`` and ``actions`` (T,) indices."""
+        self.models_, self.state_models_, self.predicate_models_ = {}, {}, {}
+        self.fallbacks_ = {"state": 0, "predicate": 0}
+        for p in range(logits.shape[1]):
+            broad = self.predicate_models_[p] = self._gmm(logits[:, p])
+            for s in range(n_states):
+                by_state = logits[states == s, p]
+                state_model = self._gmm(by_state) if len(by_state) >= self.min_samples else None
+                self.state_models_[p, s] = state_model
+                for a in range(n_actions):
+                    h = logits[(states == s) & (actions == a), p]
+                    if len(h) >= self.min_samples:
+                        model = self._gmm(h)
+                    elif state_model is not None:
+                        model, self.fallbacks_["state"] = state_model, self.fallbacks_["state"] + 1
+                    else:
+                        model, self.fallbacks_["predicate"] = broad, self.fallbacks_["predicate"] + 1
+                    self.models_[p, s, a] = model
+        self._compile(logits.shape[1], n_states, n_actions)
+        return self
+
+    def _compile(self, n_predicates: int, n_states: int, n_actions: int) -> None:
+        """(A, P, S, K) arrays of log weights, means and variances (unused components: weight -inf)."""
+        k = max(len(m.mu) for m in self.models_.values())
+        shape = (n_actions, n_predicates, n_states, k)
+        self.log_w_, self.mu_, self.var_ = np.full(shape, -np.inf), np.zeros(shape), np.ones(shape)
+        for (p, s, a), m in self.models_.items():
+            n = len(m.mu)
+            self.log_w_[a, p, s, :n], self.mu_[a, p, s, :n], self.var_[a, p, s, :n] = m.log_w, m.mu, m.var
+        self.log_norm_ = -0.5 * np.log(2 * np.pi * self.var_)
+
+    def log_likelihood(self, logits: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """(T, S): Σ_p log p(h_p | s, a_t), each p a mixture's log density (log-sum-exp over its components)."""
+        h = logits[:, :, None, None]  # (T, P, 1, 1)
+        comp = self.log_w_[actions] + self.log_norm_[actions] - 0.5 * (h - self.mu_[actions]) ** 2 \
+            / self.var_[actions]  # (T, P, S, K)
+        m = comp.max(axis=-1, keepdims=True)
+        per_predicate = (m + np.log(np.exp(comp - m).sum(axis=-1, keepdims=True)))[..., 0]
+        return per_predicate.sum(axis=1)

@@ -1,0 +1,74 @@
+"""Predicate classifiers: one masked, state-balanced logistic regression per binary predicate.
+
+For predicate p and a training frame of state s, the target is the domain's value v(s, p). Frames where v(s, p)
+is unspecified are left out of p's training set, which is the paper's masked binary cross-entropy:
+Σ over frames with v specified of BCE(σ(h_p(o)), v). Each frame is weighted by N / (S_present · n_state), so
+every state counts the same (the paper's frame-level balancing). The classifier's output is its logit h_p(o).
+
+The standardization and the regression are folded into one affine map h(o) = W x + b, so one frame costs one
+small matrix product (online) and a test checks it equals scikit-learn's ``decision_function``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.linear_model import LogisticRegression
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
+
+from nistbench.estimation.base import EstimatorError
+
+CONSTANT_LOGIT = 5.0  # logit of a predicate seen with one value only (probability 0.993)
+
+
+def state_balanced_weights(states: np.ndarray, n_states: int) -> np.ndarray:
+    """Per-frame weights N / (S_present · n_state): every state present weighs the same in total."""
+    counts = np.bincount(states, minlength=n_states).astype(float)
+    return (len(states) / (np.count_nonzero(counts) * np.maximum(counts, 1)))[states]
+
+
+class PredicateClassifiers:
+    """Logistic regressions of some predicates (columns of the domain's value table) on one feature matrix.
+
+    Fitted: ``pipelines_`` (scikit-learn, per predicate), ``w_`` (P, F), ``b_`` (P,), ``n_train_`` (frames each
+    predicate was trained on: the mask), ``constant_`` (predicates with one value on every training frame where
+    they are specified, e.g. no FALLEN run in training: their logit is the constant ±``CONSTANT_LOGIT``, so
+    their observation model cannot tell states apart; ``pipelines_`` holds None for them)."""
+
+    def __init__(self, *, C: float = 1.0, max_iter: int = 2000) -> None:
+        self.C = C
+        self.max_iter = max_iter
+
+    def fit(self, x: np.ndarray, states: np.ndarray, table: np.ndarray, names: list[str]) -> PredicateClassifiers:
+        """``table``: (S, P) domain values (1, 0, NaN unspecified) of these predicates; ``states``: (T,) indices."""
+        weight = state_balanced_weights(states, table.shape[0])
+        self.pipelines_, self.n_train_, self.constant_ = [], {}, []
+        w, b = [], []
+        for j, name in enumerate(names):
+            target = table[states, j]
+            mask = ~np.isnan(target)
+            values = np.unique(target[mask])
+            if len(values) < 2:  # e.g. no FALLEN run in training: the predicate cannot be learned
+                if not len(values):
+                    raise EstimatorError(f"predicate {name!r} is unspecified on every training frame")
+                w.append(np.zeros(x.shape[1]))
+                b.append(CONSTANT_LOGIT if values[0] else -CONSTANT_LOGIT)
+                self.pipelines_.append(None)
+                self.n_train_[name] = int(mask.sum())
+                self.constant_.append(name)
+                continue
+            clf = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=self.max_iter))
+            clf.fit(x[mask], target[mask].astype(int), logisticregression__sample_weight=weight[mask])
+            scaler, lr = clf.named_steps.values()
+            scale = np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
+            coef = lr.coef_[0] / scale
+            w.append(coef)
+            b.append(lr.intercept_[0] - coef @ scaler.mean_)
+            self.pipelines_.append(clf)
+            self.n_train_[name] = int(mask.sum())
+        self.w_, self.b_ = np.array(w).reshape(len(names), x.shape[1]), np.array(b)
+        return self
+
+    def logits(self, x: np.ndarray) -> np.ndarray:
+        """(T, P) logits h_p(o)."""
+        return x @ self.w_.T + self.b_

@@ -1,0 +1,179 @@
+"""SimCLR pretraining of the shipped image backbone (Chen et al. 2020), and the image augmentations.
+
+The backbone (``nistbench.estimation.backbone.small_resnet``) is trained without labels on wrist-camera images
+of simulated runs whose seeds are disjoint from every benchmark dataset's (``PRETRAIN_DEFINITION``): two
+random views of each image (random resized crop, horizontal flip, colour distortion, random grayscale) go
+through the backbone and a projection MLP, and the NT-Xent loss pulls the two views of one image together and
+pushes the other 2N - 2 images of the batch away. The projection head is dropped afterwards.
+
+``nistbench backbone pretrain`` records the pretraining runs (cached) and writes the weights file; with the
+defaults it reproduces ``nistbench/estimation/weights/nist-simclr.pt`` (same seeds; torch's CPU kernels make
+the bytes machine-dependent, not the method).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nistbench.estimation.backbone import _torch, save_backbone, small_resnet
+from nistbench.progress import track
+
+# The pretraining runs: the benchmark's settings, other seeds (nist-sim-v1 uses 0..7014; the CI dataset 100000+).
+PRETRAIN_DEFINITION = {"name": "nist-simclr-pretrain", "runs_per_task": 4, "seed": 500_000,
+                       "description": "Unlabelled images for the SimCLR backbone; seeds disjoint from the "
+                                      "benchmark datasets."}
+
+
+@dataclass(frozen=True)
+class SimCLRConfig:
+    input_px: int = 64
+    widths: tuple[int, ...] = (16, 32, 64, 128)
+    projection_dim: int = 64
+    epochs: int = 25
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 1e-6
+    temperature: float = 0.5
+    seed: int = 0
+
+
+# --- augmentations (batched, on (N, 3, H, W) float tensors in [0, 1]) -----------------------------------------
+
+def draw_augmentation(n: int, generator, *, strength: float = 1.0, crop_scale: tuple[float, float] = (0.3, 1.0)):
+    """Random parameters of n augmentations (a dict of tensors), so a draw can be applied to many images."""
+    torch = _torch()
+
+    def u(lo, hi, size=(n,)):
+        return lo + (hi - lo) * torch.rand(size, generator=generator)
+
+    scale = u(*crop_scale)
+    log_ratio = u(math.log(3 / 4), math.log(4 / 3))
+    ratio = torch.exp(log_ratio)
+    w = torch.sqrt(scale * ratio).clamp(max=1.0)
+    h = torch.sqrt(scale / ratio).clamp(max=1.0)
+    s = 0.4 * strength
+    jitter = torch.rand(n, generator=generator) < 0.8
+    return {
+        "w": w, "h": h, "cx": u(-1, 1) * (1 - w), "cy": u(-1, 1) * (1 - h),
+        "flip": torch.rand(n, generator=generator) < 0.5,
+        "brightness": torch.where(jitter, u(1 - s, 1 + s), torch.ones(n)),
+        "contrast": torch.where(jitter, u(1 - s, 1 + s), torch.ones(n)),
+        "saturation": torch.where(jitter, u(1 - s, 1 + s), torch.ones(n)),
+        "gray": torch.rand(n, generator=generator) < 0.2 * strength,
+    }
+
+
+def apply_augmentation(x, params, out_px: int):
+    """Crop (bilinear resample to out_px), flip and colour-distort a batch; ``params`` of len N or 1 (one
+    augmentation for every image)."""
+    torch = _torch()
+    F = torch.nn.functional
+    n = x.shape[0]
+    p = {k: (v.expand(n) if v.shape[0] == 1 else v) for k, v in params.items()}
+    sx = torch.where(p["flip"], -p["w"], p["w"])
+    theta = torch.zeros(n, 2, 3)
+    theta[:, 0, 0], theta[:, 0, 2] = sx, p["cx"]
+    theta[:, 1, 1], theta[:, 1, 2] = p["h"], p["cy"]
+    grid = F.affine_grid(theta, (n, 3, out_px, out_px), align_corners=False)
+    y = F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    y = y * p["brightness"].view(n, 1, 1, 1)
+    mean = y.mean(dim=(1, 2, 3), keepdim=True)
+    y = (y - mean) * p["contrast"].view(n, 1, 1, 1) + mean
+    gray = (0.299 * y[:, 0:1] + 0.587 * y[:, 1:2] + 0.114 * y[:, 2:3])
+    y = (y - gray) * p["saturation"].view(n, 1, 1, 1) + gray
+    y = torch.where(p["gray"].view(n, 1, 1, 1), gray.expand_as(y), y)
+    return y.clamp(0.0, 1.0)
+
+
+def nt_xent(z1, z2, temperature: float):
+    """The NT-Xent loss of paired projections (N, d): cross-entropy of each view against its partner among the
+    other 2N - 1 views, by cosine similarity / temperature."""
+    torch = _torch()
+    F = torch.nn.functional
+    z = F.normalize(torch.cat([z1, z2]), dim=1)
+    sim = z @ z.T / temperature
+    n = z1.shape[0]
+    sim.fill_diagonal_(float("-inf"))
+    target = torch.cat([torch.arange(n, 2 * n), torch.arange(0, n)])
+    return F.cross_entropy(sim, target)
+
+
+# --- pretraining -----------------------------------------------------------------------------------------------
+
+def load_images(dataset, *, px: int, progress: bool = False) -> np.ndarray:
+    """Every camera frame of a dataset, resized to (N, px, px, 3) uint8."""
+    import cv2
+
+    from nistbench.dataset import Dataset
+    from nistbench.recording import read_run
+
+    if not isinstance(dataset, Dataset):
+        dataset = Dataset.open(dataset)
+    out = []
+    for run_id in track(dataset.run_ids, "reading images", enabled=progress):
+        run = read_run(dataset.path(run_id), streams=("image",))
+        for i in range(len(run.images)):
+            out.append(cv2.resize(run.image(i), (px, px), interpolation=cv2.INTER_AREA))
+    return np.stack(out)
+
+
+def pretrain(images: np.ndarray, config: SimCLRConfig = SimCLRConfig(), *, progress: bool = False,
+             log=None):
+    """Train a small ResNet with SimCLR on (N, px, px, 3) uint8 images; returns (net, mean, std, history)."""
+    torch = _torch()
+    torch.manual_seed(config.seed)
+    gen = torch.Generator().manual_seed(config.seed)
+    data = torch.from_numpy(images).permute(0, 3, 1, 2).contiguous()  # uint8, converted per batch
+    mean = (data.float() / 255).mean(dim=(0, 2, 3))
+    std = (data.float() / 255).std(dim=(0, 2, 3))
+    net = small_resnet(config.widths)
+    head = torch.nn.Sequential(torch.nn.Linear(net.dim, net.dim), torch.nn.ReLU(),
+                               torch.nn.Linear(net.dim, config.projection_dim))
+    params = list(net.parameters()) + list(head.parameters())
+    opt = torch.optim.Adam(params, lr=config.lr, weight_decay=config.weight_decay)
+    steps_per_epoch = len(data) // config.batch_size
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, config.epochs * steps_per_epoch))
+    norm = lambda x: (x - mean.view(1, 3, 1, 1)) / std.view(1, 3, 1, 1)  # noqa: E731
+    history = []
+    net.train()
+    for epoch in track(range(config.epochs), "SimCLR epochs", enabled=progress):
+        t0, losses = time.perf_counter(), []
+        order = torch.randperm(len(data), generator=gen)
+        for b in range(steps_per_epoch):
+            x = data[order[b * config.batch_size:(b + 1) * config.batch_size]].float() / 255
+            v1 = apply_augmentation(x, draw_augmentation(len(x), gen), config.input_px)
+            v2 = apply_augmentation(x, draw_augmentation(len(x), gen), config.input_px)
+            loss = nt_xent(head(net(norm(v1))), head(net(norm(v2))), config.temperature)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            losses.append(loss.item())
+        history.append({"epoch": epoch, "loss": float(np.mean(losses)), "seconds": time.perf_counter() - t0})
+        if log is not None:
+            log(f"epoch {epoch + 1}/{config.epochs}: NT-Xent {history[-1]['loss']:.3f} "
+                f"({history[-1]['seconds']:.0f} s)")
+    net.eval()
+    return net, mean.tolist(), std.tolist(), history
+
+
+def pretrain_backbone(out: str | Path, *, dataset_dir: str | Path, config: SimCLRConfig = SimCLRConfig(),
+                      jobs: int = 1, progress: bool = False, log=None) -> Path:
+    """Record the pretraining runs into ``dataset_dir`` (resumed if there), train, and write the weights."""
+    from nistbench.sim.dataset import DatasetDefinition, record_dataset
+
+    definition = DatasetDefinition.from_dict(PRETRAIN_DEFINITION, label="pretraining definition")
+    record_dataset(dataset_dir, definition, jobs=jobs, progress=progress)
+    images = load_images(dataset_dir, px=config.input_px, progress=progress)
+    net, mean, std, history = pretrain(images, config, progress=progress, log=log)
+    info = {"method": "SimCLR", "dataset": definition.to_dict(), "images": int(len(images)),
+            "config": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(config).items()},
+            "final_loss": history[-1]["loss"] if history else None,
+            "train_seconds": round(sum(h["seconds"] for h in history), 1),
+            "command": "nistbench backbone pretrain"}
+    return save_backbone(out, net, input_px=config.input_px, mean=mean, std=std, widths=config.widths, info=info)

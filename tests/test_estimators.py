@@ -1,0 +1,142 @@
+"""Every registered method on a quick simulated dataset: fit, beliefs, online == offline, save/load, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nistbench.bench.metrics import frame_scores
+from nistbench.estimation.base import PAPER_METHODS, Estimator, EstimatorError, create, methods, resolve_method
+from nistbench.estimation.encoders import balanced_draw
+from nistbench.estimation.histogram_filter import draw_sequences
+from nistbench.recording import read_run
+
+LEARNED = [m for m in PAPER_METHODS if m != "Manual"]
+
+
+@pytest.fixture(scope="module")
+def fitted(estimation_split):
+    _, train, val, _ = estimation_split
+    return {m: create(m, target="truth_state").fit(train, val) for m in PAPER_METHODS}
+
+
+def test_the_eight_paper_methods_are_registered_by_name():
+    assert methods()[:8] == list(PAPER_METHODS)
+    assert resolve_method("pred") == "Pred" and resolve_method("state-mf") == "State-MF"
+    with pytest.raises(EstimatorError, match="unknown method 'Pred-X'; methods are Pred, State, Filter"):
+        create("Pred-X")
+
+
+@pytest.mark.parametrize("method", PAPER_METHODS)
+def test_method_fits_predicts_normalized_beliefs_and_online_equals_offline(estimation_split, fitted, method,
+                                                                        tmp_path, domain):
+    _, _, _, test = estimation_split
+    est = fitted[method]
+    y_true, y_pred = [], []
+    for _, run in test.groupby("run_id", observed=True):
+        b = est.predict_proba(run)
+        assert b.shape == (len(run), len(domain.states))
+        assert np.isfinite(b).all() and np.allclose(b.sum(axis=1), 1.0)
+        y_true.append(run.sort_values("frame").truth_state.to_numpy())
+        y_pred.append(est.predict(run))
+    acc = frame_scores(np.concatenate(y_true), np.concatenate(y_pred))["accuracy"]
+    print(f"{method}: test accuracy {acc:.3f}")
+    assert acc > 0.4  # chance over 7 states is 0.14; the most frequent state is ~0.3
+    if method == "Pred":
+        assert acc > 0.7  # by a wide margin
+
+    run = test[test.run_id == test.run_id.iloc[0]]
+    offline = est.predict_proba(run)
+    tracker = est.online()
+    online = np.array([tracker.step(r) for r in run.sort_values("frame").to_dict("records")])
+    np.testing.assert_allclose(online, offline, atol=1e-9)
+    tracker.reset()
+    np.testing.assert_allclose(tracker.step(run.sort_values("frame").iloc[0].to_dict()), offline[0], atol=1e-9)
+    loaded = Estimator.load(est.save(tmp_path / f"{method}.pkl"))
+    np.testing.assert_array_equal(loaded.predict_proba(run), offline)
+
+
+@pytest.mark.parametrize("method", ["Pred", "State-Image", "Filter"])
+def test_online_from_raw_images_matches_the_cached_embeddings(estimation_split, fitted, method):
+    ds, _, _, test = estimation_split
+    run_id = str(test.run_id.iloc[0])
+    rows = test[test.run_id == run_id].sort_values("frame")
+    images = read_run(ds.path(run_id), streams=("image",))
+    emb_cols = [c for c in rows.columns if c.startswith(("emb:", "aug"))]
+    tracker = fitted[method].online()
+    online = np.array([tracker.step({**r, "image": images.image(int(r["frame"]))})
+                       for r in rows.drop(columns=emb_cols).to_dict("records")])
+    np.testing.assert_allclose(online, fitted[method].predict_proba(rows), atol=1e-4)
+
+
+@pytest.mark.parametrize("method", PAPER_METHODS)
+def test_one_frame_runs_and_missing_samples_give_normalized_beliefs(estimation_split, fitted, method):
+    _, _, _, test = estimation_split
+    run = test[test.run_id == test.run_id.iloc[0]].sort_values("frame")
+    one = fitted[method].predict_proba(run.iloc[:1])
+    assert one.shape[0] == 1 and np.isclose(one.sum(), 1.0)
+    holes = run.copy()
+    holes.loc[holes.index[3:6], ["fz_n_mean", "z_m", "vz_mps_mean"]] = np.nan  # samples missing: held
+    b = fitted[method].predict_proba(holes)
+    assert np.isfinite(b).all() and np.allclose(b.sum(axis=1), 1.0)
+
+
+@pytest.mark.parametrize("method", LEARNED)
+def test_learned_methods_refuse_bad_frames(estimation_split, method):
+    _, train, val, _ = estimation_split
+    with pytest.raises(EstimatorError, match="no 'label' column"):
+        create(method).fit(train, val)
+    unknown = train.assign(truth_state=train.truth_state.where(train.frame != 3, "HOVERING"))
+    with pytest.raises(EstimatorError, match="'HOVERING'.*not states of domain"):
+        create(method, target="truth_state").fit(unknown, val)
+    unlabelled = train.assign(truth_state=train.truth_state.where(train.frame != 3, None))
+    with pytest.raises(EstimatorError, match=r"frame\(s\) have no 'truth_state'"):
+        create(method, target="truth_state").fit(unlabelled, val)
+    if "MF" not in method:
+        no_images = train[[c for c in train.columns if not c.startswith(("emb:", "aug"))]]
+        with pytest.raises(EstimatorError, match="no image embeddings"):
+            create(method, target="truth_state").fit(no_images, val)
+        nan = train.copy()
+        nan.loc[nan.index[0], "emb:0"] = np.nan
+        with pytest.raises(EstimatorError, match="non-finite image embeddings"):
+            create(method, target="truth_state").fit(nan, val)
+    if "Image" not in method:
+        with pytest.raises(EstimatorError, match="'fz_n_mean' column"):
+            create(method, target="truth_state").fit(train.drop(columns=["fz_n_mean"]), val)
+
+
+def test_balanced_draws_weigh_every_state_the_same():
+    states = np.repeat([0, 1, 2], [1000, 100, 10])
+    counts = np.bincount(states[balanced_draw(states, 30_000, np.random.default_rng(0))])
+    assert counts.min() > 9_000 and counts.max() < 11_000
+
+
+def test_filter_sequences_hold_every_state_in_at_least_one_share():
+    rng = np.random.default_rng(0)
+    by_state = {0: np.arange(0, 900), 1: np.arange(900, 990), 2: np.array([995, 996])}  # windows holding each
+    seq = draw_sequences(by_state, 300, rng)
+    for s, windows in by_state.items():
+        assert np.isin(seq, windows).sum() >= 300 // 3
+
+
+def test_filter_likelihood_is_the_categorical_normalization(fitted, estimation_split):
+    """L(s) = Σ_o O(o | s) softmax(q)(o), O normalized over observations, log-likelihoods summed over modalities."""
+    est = fitted["Filter"]
+    _, _, _, test = estimation_split
+    from nistbench.estimation.state import modality_inputs
+
+    x, _ = modality_inputs(est, test[test.run_id == test.run_id.iloc[0]])
+    z = est._standardized(x)
+    expected = 0.0
+    for m in est.modalities:
+        net, log_o = est.encoders_[m]
+        o = np.exp(log_o)
+        assert np.allclose(o.sum(axis=0), 1.0)  # each state's observation distribution
+        q = net(z[m])
+        p = np.exp(q - q.max(axis=1, keepdims=True))
+        p /= p.sum(axis=1, keepdims=True)
+        expected = expected + np.log(p @ o)
+    np.testing.assert_allclose(est._loglik(z), expected, atol=1e-9)
+    # transitions the domain forbids and training never saw have zero probability
+    assert np.isneginf(est.log_transition_).any()
+    np.testing.assert_allclose(np.exp(est.log_transition_).sum(axis=-1), 1.0)
