@@ -272,6 +272,42 @@ def splits(
         _fail(exc)
 
 
+_ROOT = typer.Option("--root", help="Folder holding label sets as ROOT/<dataset>/<annotator>/.")
+
+
+@app.command()
+def fit(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    method: Annotated[str, typer.Option(help="Method name (Pred, State, Filter, Manual, Pred-MF, ...; any case).")]
+    = "Pred",
+    labels: Annotated[str, typer.Option(help="Label set: an annotator name under labels/<dataset>/, or a folder.")]
+    = "truth",
+    out_path: Annotated[Optional[Path], typer.Option("--out", help="Saved estimator (default: "
+                                                               "models/<dataset>/<method>.pkl).")] = None,
+    backbone: Annotated[str, typer.Option(help="Image backbone: 'nist-simclr' or a checkpoint file.")]
+    = "nist-simclr",
+    val_fraction: Annotated[float, typer.Option(min=0.05, max=0.95, help="Share of runs for validation.")] = 0.25,
+    seed: Annotated[int, typer.Option(help="Seed of the run split and of the method.")] = 0,
+    root: Annotated[Path, _ROOT] = Path("labels"),
+) -> None:
+    """Fit one method on a labelled dataset (runs split into training and validation) and save it."""
+    from nistbench.dataset import Dataset
+    from nistbench.estimation.base import resolve_method
+    from nistbench.estimation.fitting import fit_method
+
+    try:
+        ds = Dataset.open(dataset)
+        name = resolve_method(method)
+        r = fit_method(ds, name, labels=labels, backbone=backbone, val_fraction=val_fraction, seed=seed,
+                       progress=True, annotator_root=root)
+        path = r.estimator.save(out_path or Path("models") / ds.name / f"{name}.pkl")
+    except NistbenchError as exc:
+        _fail(exc)
+    out.print(f"{name} fitted on {len(r.train_runs)} runs in {r.seconds:.1f} s; on the {len(r.val_runs)} "
+              f"validation runs: accuracy {r.scores['accuracy']:.3f}, mean F1 {r.scores['mean_f1']:.3f}")
+    out.print(f"wrote {path}")
+
+
 labels_app = typer.Typer(help="Label sets: write from ground truth, check, compare annotators.",
                          no_args_is_help=True)
 app.add_typer(labels_app, name="labels")
@@ -285,7 +321,6 @@ def _labelset(root: Path, dataset_path: Path, annotator: str):
     return LabelSet(root / dataset_path.resolve().name / annotator)
 
 
-_ROOT = typer.Option("--root", help="Folder holding label sets as ROOT/<dataset>/<annotator>/.")
 
 
 @labels_app.command("from-truth")

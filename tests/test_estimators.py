@@ -140,3 +140,27 @@ def test_filter_likelihood_is_the_categorical_normalization(fitted, estimation_s
     # transitions the domain forbids and training never saw have zero probability
     assert np.isneginf(est.log_transition_).any()
     np.testing.assert_allclose(np.exp(est.log_transition_).sum(axis=-1), 1.0)
+
+
+def test_fit_command_saves_an_estimator_that_loads_and_refuses_unlabelled_runs(estimation_split, tmp_path):
+    from typer.testing import CliRunner
+
+    from nistbench.cli import app
+
+    ds, _, _, test = estimation_split
+    runner = CliRunner()
+    root = tmp_path / "labels"
+    made = runner.invoke(app, ["labels", "from-truth", str(ds.root), "--root", str(root)])
+    assert made.exit_code == 0, made.output
+    out = tmp_path / "pred.pkl"
+    r = runner.invoke(app, ["fit", str(ds.root), "--method", "pred", "--root", str(root), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "Pred fitted on 9 runs" in r.output and "3 validation runs" in r.output
+    est = Estimator.load(out)
+    run = test[test.run_id == test.run_id.iloc[0]]
+    assert np.allclose(est.predict_proba(run).sum(axis=1), 1.0)
+    next((root / ds.name / "truth").glob("usb-001*")).unlink()
+    r = runner.invoke(app, ["fit", str(ds.root), "--method", "state-mf", "--root", str(root), "--out", str(out)])
+    assert r.exit_code == 2 and "1 run(s) of" in r.output and "usb-001" in r.output
+    r = runner.invoke(app, ["fit", str(ds.root), "--method", "kalman", "--root", str(root)])
+    assert r.exit_code == 2 and "unknown method 'kalman'; methods are Pred, State" in r.output
