@@ -76,9 +76,12 @@ class MFFeatures:
 
 def run_features(run_frames: pd.DataFrame, **params) -> np.ndarray:
     """(T, len(NAMES)) features of one run's frames, in frame order."""
+    missing = [c for c in _INPUTS if c not in run_frames]
+    if missing:
+        raise EstimatorError(f"motion/force features need the frames table's {missing[0]!r} column")
     f = MFFeatures(**params)
-    rows = run_frames.sort_values("frame").to_dict("records") if "frame" in run_frames else \
-        run_frames.to_dict("records")
+    run = run_frames.sort_values("frame") if "frame" in run_frames else run_frames
+    rows = run[list(_INPUTS)].to_dict("records")  # only the inputs: a table may hold hundreds of image columns
     return np.array([f.step(r) for r in rows]).reshape(len(rows), len(NAMES))
 
 
