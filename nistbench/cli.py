@@ -304,7 +304,8 @@ def fit(
     except NistbenchError as exc:
         _fail(exc)
     out.print(f"{name} fitted on {len(r.train_runs)} runs in {r.seconds:.1f} s; on the {len(r.val_runs)} "
-              f"validation runs: accuracy {r.scores['accuracy']:.3f}, mean F1 {r.scores['mean_f1']:.3f}")
+              f"validation runs: accuracy {r.scores['accuracy']:.3f}, mean F1 {r.scores['mean_f1']:.3f} "
+              f"(optimistic: they took part in fitting; `nistbench eval` scores held-out runs)")
     out.print(f"wrote {path}")
 
 

@@ -47,16 +47,37 @@ def test_torchvision_imagenet_mobilenet_v2_weights_load():
     b = load_backbone(path)
     assert b.info["architecture"] == "mobilenet-v2" and b.dim == 1280 and b.input_px == 128
     assert _n_params(b.net.state_dict()) == 3_504_872 - 1_281_000  # torchvision's count less its classifier
-    e = b.embed(np.random.default_rng(0).integers(0, 255, (2, 128, 128, 3), dtype=np.uint8))
-    assert e.shape == (2, 1280) and np.isfinite(e).all() and (e >= 0).all()  # ReLU6 features, pooled
+    # An independent check of the architecture: with its ImageNet classifier, the network must recognise the
+    # classic test photo (matplotlib's sample image of Grace Hopper) as a military uniform (class 652).
+    import cv2
+    import matplotlib
+
+    photo = Path(matplotlib.get_data_path()) / "sample_data" / "grace_hopper.jpg"
+    im = cv2.cvtColor(cv2.imread(str(photo)), cv2.COLOR_BGR2RGB)
+    h, w = im.shape[:2]
+    s = min(h, w)
+    im = im[(h - s) // 2:(h - s) // 2 + s, (w - s) // 2:(w - s) // 2 + s]
+    state = torch.load(path, weights_only=True)
+    logits = torch.from_numpy(load_backbone(path, input_px=224).embed(im[None])) @ state["classifier.1.weight"].T \
+        + state["classifier.1.bias"]
+    assert int(logits.argmax()) == 652
 
 
-def test_shipped_backbone_is_the_simclr_one_and_deterministic():
+def test_shipped_backbone_is_the_simclr_one_and_tells_wrist_images_apart(estimation_split):
+    from nistbench.recording import read_run
+    from nistbench.sim.dataset import DatasetDefinition
+
     b = load_backbone("nist-simclr")
     assert b.dim == 128 and b.input_px == 64 and b.info["method"] == "SimCLR"
-    assert b.info["dataset"]["seed"] == 500_000  # disjoint from the benchmark datasets' seeds
-    images = np.random.default_rng(0).integers(0, 255, (4, 128, 128, 3), dtype=np.uint8)
-    np.testing.assert_array_equal(b.embed(images), b.embed(images))
+    bench_seeds = {seed for _, _, seed in DatasetDefinition().runs()}
+    pretrain = DatasetDefinition.from_dict(b.info["dataset"])
+    assert not bench_seeds & {seed for _, _, seed in pretrain.runs()}  # disjoint from the benchmark's seeds
+    ds = estimation_split[0]
+    run = read_run(ds.path(ds.run_ids[0]), streams=("image",))
+    e = b.embed(np.stack([run.image(i) for i in (0, len(run.images) - 1)]))  # above the board vs inserted
+    assert np.isfinite(e).all() and np.linalg.norm(e[0] - e[1]) > 0.1 * np.linalg.norm(e[0])
+    # the fingerprint covers the preprocessing, so embeddings at another size are cached apart
+    assert load_backbone("nist-simclr", input_px=96).fingerprint != b.fingerprint
 
 
 def test_bad_checkpoints_get_one_line(tmp_path):

@@ -112,11 +112,18 @@ def test_balanced_draws_weigh_every_state_the_same():
 
 
 def test_filter_sequences_hold_every_state_in_at_least_one_share():
-    rng = np.random.default_rng(0)
-    by_state = {0: np.arange(0, 900), 1: np.arange(900, 990), 2: np.array([995, 996])}  # windows holding each
-    seq = draw_sequences(by_state, 300, rng)
-    for s, windows in by_state.items():
-        assert np.isin(seq, windows).sum() >= 300 // 3
+    """Overlapping windows of a run where two states are rare: every state is in >= 1/|S| of the sequences."""
+    from nistbench.estimation.histogram_filter import HistogramFilter
+
+    y = np.repeat([0, 1, 2, 1, 3, 4], [400, 200, 5, 30, 3, 300])  # states 2 and 3 last a few frames
+    starts, by_state = HistogramFilter(sequence_length=10)._windows(np.zeros(len(y), dtype=int), y)
+    assert len(starts) == len(y) - 9
+    seq = draw_sequences(by_state, 500, np.random.default_rng(0))
+    windows = y[starts[seq][:, None] + np.arange(10)]
+    for s in range(5):
+        assert (windows == s).any(axis=1).mean() >= 1 / 5
+    uniform = y[starts[np.random.default_rng(0).integers(0, len(starts), 500)][:, None] + np.arange(10)]
+    assert (uniform == 3).any(axis=1).mean() < 1 / 5  # uniform windows would not: the sampling matters
 
 
 def test_filter_likelihood_is_the_categorical_normalization(fitted, estimation_split):
@@ -164,3 +171,40 @@ def test_fit_command_saves_an_estimator_that_loads_and_refuses_unlabelled_runs(e
     assert r.exit_code == 2 and "1 run(s) of" in r.output and "usb-001" in r.output
     r = runner.invoke(app, ["fit", str(ds.root), "--method", "kalman", "--root", str(root)])
     assert r.exit_code == 2 and "unknown method 'kalman'; methods are Pred, State" in r.output
+
+
+def test_bad_columns_and_unfitted_estimators_get_one_line(estimation_split, fitted):
+    _, train, val, test = estimation_split
+    run = test[test.run_id == test.run_id.iloc[0]].sort_values("frame")
+    for method in ("Pred", "State", "Filter"):
+        with pytest.raises(EstimatorError, match="not fitted"):
+            create(method).predict_proba(run)
+        with pytest.raises(EstimatorError, match="not fitted"):
+            create(method).online()
+    with pytest.raises(EstimatorError, match="no 'action' column"):
+        fitted["Pred-MF"].predict_proba(run.drop(columns=["action"]))
+    with pytest.raises(EstimatorError, match="has no 'action'"):
+        fitted["Filter"].online().step({k: v for k, v in run.iloc[0].to_dict().items() if k != "action"})
+    with pytest.raises(EstimatorError, match="no 'frame' column"):
+        fitted["Pred"].predict_proba(run.drop(columns=["frame"]))
+    nan = run.iloc[0].to_dict() | {"emb:5": float("nan")}
+    for method in ("Pred", "State", "Filter"):
+        with pytest.raises(EstimatorError, match="non-finite image embeddings"):
+            fitted[method].online().step(nan)
+    for method in ("Pred", "State", "Filter"):
+        with pytest.raises(EstimatorError, match="the training frames are 0"):
+            create(method, target="truth_state").fit(train.iloc[:0], val)
+    with pytest.raises(EstimatorError, match="the validation frames are 1"):
+        create("Pred", target="truth_state").fit(train, val.iloc[:1])
+
+
+def test_filter_training_improves_on_its_start(fitted):
+    h = fitted["Filter"].history_
+    assert h[-1]["loss"] < h[0]["loss"]
+    assert max(x["val_mean_f1"] for x in h) > h[0]["val_mean_f1"]
+
+
+def test_prior_puts_no_mass_on_states_that_never_start_a_run(fitted, domain):
+    for method in ("Pred", "Filter"):
+        b0 = np.exp(fitted[method].log_prior_)
+        assert b0[domain.state_index("FREE")] == pytest.approx(1.0)

@@ -34,6 +34,17 @@ def test_unspecified_predicates_are_masked_out_of_training(split, fitted, domain
     assert fitted.n_train_["motion-force-dropping"] < len(train)
 
 
+def test_flattened_observation_model_equals_its_mixtures(fitted):
+    obs = fitted.observation_
+    h = np.random.default_rng(2).normal(0, 4, size=(40, len(fitted.predicates_["motion-force"])))
+    actions = np.random.default_rng(3).integers(0, len(fitted.actions_), 40)
+    expected = np.array([[sum(obs.models_[p, s, a].logpdf(h[t, p]) for p in range(h.shape[1]))
+                          for s in range(len(fitted.states_))] for t, a in enumerate(actions)])
+    np.testing.assert_allclose(obs.log_likelihood(h, actions), expected, atol=1e-9)
+    absurd = obs.log_likelihood(np.full((1, h.shape[1]), 1e200), actions[:1])
+    assert not np.isnan(absurd).any()  # -inf (ruled out), never NaN
+
+
 def test_gmm_densities_are_normalized():
     rng = np.random.default_rng(0)
     h = np.concatenate([rng.normal(-3, 0.5, 200), rng.normal(2, 1.0, 100)])

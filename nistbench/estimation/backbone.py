@@ -173,7 +173,7 @@ class Backbone:
     input_px: int
     mean: tuple[float, float, float]
     std: tuple[float, float, float]
-    fingerprint: str  # sha256 of the weights file (16 hex): embeddings cached under it
+    fingerprint: str  # sha256 of the weights file and the preprocessing (16 hex): embeddings cached under it
     info: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -244,7 +244,10 @@ def load_backbone(spec: str | Path = "nist-simclr", *, input_px: int | None = No
     if not path.is_file():
         raise EstimatorError(f"backbone {str(spec)!r} is neither a shipped one ({', '.join(SHIPPED)}) nor a file")
     data = path.read_bytes()
-    fingerprint = hashlib.sha256(data).hexdigest()[:16]
+
+    def fingerprint(px: int, mean, std) -> str:  # the weights and everything that changes an embedding
+        return hashlib.sha256(data + f"|{px}|{list(mean)}|{list(std)}".encode()).hexdigest()[:16]
+
     try:
         import io
 
@@ -255,13 +258,14 @@ def load_backbone(spec: str | Path = "nist-simclr", *, input_px: int | None = No
     if isinstance(ckpt, dict) and ckpt.get("format") == FORMAT:
         net = small_resnet(tuple(ckpt["widths"]))
         _load_state(net, ckpt["state_dict"], path)
-        return Backbone(path.stem if str(spec) not in SHIPPED else str(spec), net,
-                        input_px or int(ckpt["input_px"]), tuple(ckpt["mean"]), tuple(ckpt["std"]), fingerprint,
-                        dict(ckpt.get("info", {})))
+        px = input_px or int(ckpt["input_px"])
+        return Backbone(path.stem if str(spec) not in SHIPPED else str(spec), net, px, tuple(ckpt["mean"]),
+                        tuple(ckpt["std"]), fingerprint(px, ckpt["mean"], ckpt["std"]), dict(ckpt.get("info", {})))
     state = _state_dict(ckpt, path)
     net, arch = _torchvision_net(state, path)
     _load_state(net, {k: v for k, v in state.items() if not k.startswith(("fc.", "classifier."))}, path)
-    return Backbone(path.stem, net, input_px or 128, IMAGENET_MEAN, IMAGENET_STD, fingerprint,
+    px = input_px or 128
+    return Backbone(path.stem, net, px, IMAGENET_MEAN, IMAGENET_STD, fingerprint(px, IMAGENET_MEAN, IMAGENET_STD),
                     {"architecture": arch, "source": "torchvision-format state dict"})
 
 

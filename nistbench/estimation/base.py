@@ -108,6 +108,18 @@ class Estimator:
         return np.array([domain.state_index(s) for s in states])
 
     @staticmethod
+    def _training(frames: pd.DataFrame | None, role: str, *, min_frames: int = 2) -> pd.DataFrame:
+        """Refuse an empty (or too small) training or validation table with one line."""
+        if frames is None or len(frames) < min_frames:
+            n = 0 if frames is None else len(frames)
+            raise EstimatorError(f"the {role} frames are {n}; fitting needs at least {min_frames}")
+        return frames
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "states_"):
+            raise EstimatorError(f"{self.name} is not fitted: call fit(train_frames, val_frames) first")
+
+    @staticmethod
     def _one_run(frames: pd.DataFrame) -> pd.DataFrame:
         if frames.empty:
             raise EstimatorError("no frames to estimate")

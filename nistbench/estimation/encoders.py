@@ -8,6 +8,7 @@ copy of the weights, so offline and online beliefs are the same numbers and a cl
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,6 +83,21 @@ def balanced_draw(states: np.ndarray, n: int, rng: np.random.Generator) -> np.nd
     counts = np.bincount(states)
     p = 1.0 / counts[states]
     return rng.choice(len(states), size=n, p=p / p.sum())
+
+
+@contextmanager
+def torch_threads(n: int = 1):
+    """Run torch on ``n`` threads inside the block (restored after). The baselines' networks are tiny, so a
+    second thread buys little and oversubscribes the cores when another process (a parallel benchmark cell)
+    runs: on this 2-core machine, with another process busy, State's fold-0 fit took 6.3 s on one thread and
+    30 s on two."""
+    torch = torch_module()
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def seed_torch(random_state: int | None):

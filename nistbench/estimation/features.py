@@ -17,6 +17,7 @@ A NaN input (a stream with no sample yet) is replaced by the last finite value o
 
 from __future__ import annotations
 
+import hashlib
 from collections import deque
 from collections.abc import Mapping
 
@@ -74,15 +75,26 @@ class MFFeatures:
                          float(self.z_hist[-1] - self.z_hist[0]), float(self.contact is not None)])
 
 
+_MEMO: dict[tuple, np.ndarray] = {}  # features of runs seen in this process, keyed by their inputs' bytes
+_MEMO_SIZE = 4096
+
+
 def run_features(run_frames: pd.DataFrame, **params) -> np.ndarray:
-    """(T, len(NAMES)) features of one run's frames, in frame order."""
+    """(T, len(NAMES)) features of one run's frames, in frame order. A benchmark computes the same runs'
+    features for every method and fold: they are memoized per process, keyed by the inputs' content."""
     missing = [c for c in _INPUTS if c not in run_frames]
     if missing:
         raise EstimatorError(f"motion/force features need the frames table's {missing[0]!r} column")
-    f = MFFeatures(**params)
     run = run_frames.sort_values("frame") if "frame" in run_frames else run_frames
-    rows = run[list(_INPUTS)].to_dict("records")  # only the inputs: a table may hold hundreds of image columns
-    return np.array([f.step(r) for r in rows]).reshape(len(rows), len(NAMES))
+    x = run[list(_INPUTS)].to_numpy(np.float64)  # only the inputs: a table may hold hundreds of image columns
+    key = (tuple(sorted(params.items())), hashlib.blake2b(x.tobytes(), digest_size=16).digest(), x.shape)
+    if key not in _MEMO:
+        f = MFFeatures(**params)
+        _MEMO[key] = np.array([f.step(dict(zip(_INPUTS, row))) for row in x]).reshape(len(x), len(NAMES))
+        _MEMO[key].flags.writeable = False
+        if len(_MEMO) > _MEMO_SIZE:
+            _MEMO.pop(next(iter(_MEMO)))
+    return _MEMO[key]
 
 
 def table_features(frames: pd.DataFrame, **params) -> tuple[np.ndarray, pd.DataFrame]:
@@ -121,6 +133,8 @@ def image_features(frames: pd.DataFrame, *, view: int = 0, fingerprint: str | No
 def table_inputs(frames: pd.DataFrame, modalities: tuple[str, ...], *, fingerprint: str | None = None,
                  **mf_params) -> tuple[dict[str, np.ndarray], pd.DataFrame]:
     """Each modality's (T, F) features of a frames table, and the table in the same (run, frame) order."""
+    if "frame" not in frames:
+        raise EstimatorError("the frames table has no 'frame' column (the frame index in its run)")
     ordered = frames.sort_values(["run_id", "frame"], kind="stable") if "run_id" in frames else \
         frames.sort_values("frame", kind="stable")
     x = {}

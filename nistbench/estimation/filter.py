@@ -150,9 +150,13 @@ def transition_from_counts(states: list[np.ndarray], actions: list[np.ndarray], 
         return np.log(probs)
 
 
-def prior_from_counts(states: list[np.ndarray], n_states: int, *, smoothing: float = 1.0) -> np.ndarray:
-    """log b_0 (S,) from the first state of each training sequence, with additive smoothing."""
-    counts = np.full(n_states, float(smoothing))
+def prior_from_counts(states: list[np.ndarray], n_states: int, *, smoothing: float = 1.0,
+                      allowed: np.ndarray | None = None) -> np.ndarray:
+    """log b_0 (S,) from the first state of each training sequence, with additive smoothing on the ``allowed``
+    (S,) bool states (e.g. the domain's initial states; default every state). Other states keep their counts
+    (zero if never first)."""
+    counts = np.where(np.ones(n_states, bool) if allowed is None else np.asarray(allowed, bool),
+                      float(smoothing), 0.0)
     for s_seq in states:
         if len(s_seq):
             counts[int(np.asarray(s_seq)[0])] += 1.0

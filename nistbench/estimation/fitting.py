@@ -3,7 +3,9 @@
 The dataset's runs are split into training and validation runs (``val_fraction``, stratified by task when
 every task has two runs or more; runs are the unit, frames of one run never straddle the two). The frames
 table joins the label set; image methods get the cached embeddings (and ``views`` augmented views for the
-learned baselines). The validation runs are scored after fitting.
+learned baselines, State and Filter). The validation runs are scored after fitting. These scores are
+optimistic, since the same runs fitted Pred's observation models and chose the baselines' epoch; the
+benchmark (``nistbench eval``) scores on held-out test runs.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ class FitResult:
     estimator: Estimator
     train_runs: list[str]
     val_runs: list[str]
-    scores: dict  # frame_scores on the validation runs
+    scores: dict  # frame_scores on the validation runs (optimistic: they took part in fitting)
     seconds: float
 
 
@@ -66,7 +68,8 @@ def fit_method(dataset, method: str, *, labels: str | Path = "truth", backbone: 
     est = create(method, random_state=seed, **({"backbone": backbone} if method.lower() != "manual" else {}))
     table = labelled_frames(dataset, labels, annotator_root=annotator_root, progress=progress)
     if "visual" in getattr(est, "modalities", ()):
-        table = with_embeddings(table, dataset, backbone=backbone, views=views, progress=progress)
+        learned_views = views if not est.name.startswith("Pred") else 0  # Pred's heads train on clean images
+        table = with_embeddings(table, dataset, backbone=backbone, views=learned_views, progress=progress)
     m = dataset.manifest
     train, val = split_runs(m["run_id"].tolist(), m["task"].tolist(), val_fraction=val_fraction, seed=seed)
     t0 = time.perf_counter()

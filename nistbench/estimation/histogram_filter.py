@@ -31,11 +31,11 @@ import pandas as pd
 from sklearn.metrics import f1_score
 
 from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
-from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, seed_torch
+from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, seed_torch, torch_threads
 from nistbench.estimation.features import MODALITIES
 from nistbench.estimation.filter import OnlineFilter, forward_filter
-from nistbench.estimation.pred import FrameInputs, action_indices, action_index, backbone_fingerprint, \
-    counted_filter
+from nistbench.estimation.pred import FrameInputs, action_indices, backbone_fingerprint, counted_filter, \
+    frame_action
 from nistbench.estimation.state import _Encoded, modality_inputs
 
 _BLOCKED = -1e4  # logit of a transition held at zero (finite: no NaN gradients)
@@ -58,7 +58,7 @@ class HistogramFilter(Estimator):
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", n_observations: int = 16, hidden: int = 64,
-                 sequence_length: int = 10, epochs: int = TRAINING["epochs"],
+                 sequence_length: int = 10, sequences_per_epoch: int | None = None, epochs: int = TRAINING["epochs"],
                  batch_size: int = TRAINING["batch_size"], lr: float = TRAINING["lr"],
                  weight_decay: float = TRAINING["weight_decay"], smoothing: float = 1.0,
                  contact_force_n: float = 1.5, window: int = 5):
@@ -67,6 +67,7 @@ class HistogramFilter(Estimator):
         self.n_observations = n_observations
         self.hidden = hidden
         self.sequence_length = sequence_length
+        self.sequences_per_epoch = sequences_per_epoch
         self.epochs = epochs
         self.batch_size = batch_size
         self.lr = lr
@@ -91,6 +92,11 @@ class HistogramFilter(Estimator):
         return starts, {s: np.flatnonzero((windows == s).any(axis=1)) for s in np.unique(y)}
 
     def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> HistogramFilter:
+        with torch_threads(1):
+            return self._fit(train_frames, val_frames)
+
+    def _fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None) -> HistogramFilter:
+        self._training(train_frames, "training")
         domain = self._domain()
         S, A, L, K = len(domain.states), len(domain.actions), self.sequence_length, self.n_observations
         self.states_, self.actions_ = domain.state_names, domain.actions
@@ -109,10 +115,12 @@ class HistogramFilter(Estimator):
         heads = torch.nn.ModuleDict({k: torch.nn.Linear(self.hidden, K) for k in enc.encoders})
         log_t0, log_p0 = counted_filter(self, tr, domain, self.smoothing)
         blocked = torch.as_tensor(~np.isfinite(log_t0))
+        blocked_prior = torch.as_tensor(~np.isfinite(log_p0))  # states that never start a run
         params = torch.nn.ParameterDict({
             **{f"W_{k}": torch.nn.Parameter(0.01 * torch.randn(K, S)) for k in enc.encoders},
             "T": torch.nn.Parameter(torch.as_tensor(np.where(np.isfinite(log_t0), log_t0, 0.0), dtype=torch.float32)),
-            "prior": torch.nn.Parameter(torch.as_tensor(log_p0, dtype=torch.float32)),
+            "prior": torch.nn.Parameter(torch.as_tensor(np.where(np.isfinite(log_p0), log_p0, 0.0),
+                                                        dtype=torch.float32)),
         })
         model = torch.nn.ModuleDict({"encoders": enc.encoders, "heads": heads, "params": params})
         opt = torch.optim.Adam(model.parameters(), lr=self.lr, weight_decay=self.weight_decay)
@@ -125,7 +133,7 @@ class HistogramFilter(Estimator):
             val = (self._standardized(xv), self._targets(va, domain), action_indices(va, domain.actions),
                    np.flatnonzero(np.r_[True, rv[1:] != rv[:-1]]))
 
-        n_seq = max(self.batch_size, len(y) // L)
+        n_seq = self.sequences_per_epoch or max(self.batch_size, len(starts))  # default: as many as windows
         self.history_, best = [], (-np.inf, None)
         for epoch in range(self.epochs):
             model.train()
@@ -146,7 +154,7 @@ class HistogramFilter(Estimator):
                     log_o = torch.log_softmax(params[f"W_{key}"], dim=0)  # (K, S): normalized over o
                     loglik = loglik + torch.logsumexp(torch.log_softmax(q, -1)[..., None] + log_o, dim=-2)
                 log_t = torch.log_softmax(params["T"].masked_fill(blocked, _BLOCKED), dim=-1)  # (A, S, S)
-                log_prior = torch.log_softmax(params["prior"], dim=0)
+                log_prior = torch.log_softmax(params["prior"].masked_fill(blocked_prior, _BLOCKED), dim=0)
                 at, yt = torch.as_tensor(a[win]), torch.as_tensor(y[win])
                 start_prior = torch.as_tensor(first[win[:, 0]])[:, None]
                 b = torch.log_softmax(torch.where(start_prior, log_prior, 0.0) + loglik[:, 0], dim=-1)
@@ -160,7 +168,7 @@ class HistogramFilter(Estimator):
                 loss.backward()
                 opt.step()
                 losses.append(loss.item())
-            self._export(model, blocked)
+            self._export(model, blocked, blocked_prior)
             score = None
             if val is not None:
                 zv, yv, av, cuts = val
@@ -179,7 +187,7 @@ class HistogramFilter(Estimator):
             self.best_epoch_ = self.epochs - 1
         return self
 
-    def _export(self, model, blocked) -> None:
+    def _export(self, model, blocked, blocked_prior) -> None:
         """The learned networks and tables as float64 numpy (inference)."""
         enc, heads, params = model["encoders"], model["heads"], model["params"]
         self.encoders_ = {}
@@ -190,7 +198,9 @@ class HistogramFilter(Estimator):
         t = params["T"].detach().double().numpy()
         self.log_transition_ = log_softmax(np.where(blocked.numpy(), _BLOCKED, t), axis=-1)
         self.log_transition_[blocked.numpy()] = -np.inf
-        self.log_prior_ = log_softmax(params["prior"].detach().double().numpy())
+        blocked_prior = blocked_prior.numpy()
+        self.log_prior_ = log_softmax(np.where(blocked_prior, _BLOCKED, params["prior"].detach().double().numpy()))
+        self.log_prior_[blocked_prior] = -np.inf
 
     def _exported(self):
         return self.encoders_, self.log_transition_, self.log_prior_
@@ -214,11 +224,13 @@ class HistogramFilter(Estimator):
         return {m: self.standardizers_[m](v[0] if m == "visual" else v) for m, v in x.items()}
 
     def predict_proba(self, run_frames: pd.DataFrame) -> np.ndarray:
+        self._check_fitted()
         x, ordered = modality_inputs(self, self._one_run(run_frames))
         actions = action_indices(ordered, self.actions_)
         return forward_filter(self.log_prior_, self.log_transition_, self._loglik(self._standardized(x)), actions)
 
     def online(self) -> Tracker:
+        self._check_fitted()
         return _FilterTracker(self)
 
 
@@ -234,6 +246,6 @@ class _FilterTracker(Tracker):
         self.filter.reset()
 
     def step(self, frame: Mapping) -> np.ndarray:
-        a = action_index(frame.get("action"), self.est.actions_)
+        a = frame_action(frame, self.est.actions_)
         x = {m: (v if m != "visual" else [v]) for m, v in self.inputs(frame).items()}
         return self.filter.step(self.est._loglik(self.est._standardized(x))[0], a)

@@ -87,9 +87,14 @@ class GMMObservationModel:
 
     def log_likelihood(self, logits: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """(T, S): Σ_p log p(h_p | s, a_t), each p a mixture's log density (log-sum-exp over its components)."""
+        with np.errstate(over="ignore", divide="ignore"):  # an absurd logit: -inf below, never NaN
+            return self._log_likelihood(logits, actions)
+
+    def _log_likelihood(self, logits: np.ndarray, actions: np.ndarray) -> np.ndarray:
         h = logits[:, :, None, None]  # (T, P, 1, 1)
         comp = self.log_w_[actions] + self.log_norm_[actions] - 0.5 * (h - self.mu_[actions]) ** 2 \
             / self.var_[actions]  # (T, P, S, K)
         m = comp.max(axis=-1, keepdims=True)
+        m = np.where(np.isfinite(m), m, 0.0)  # every component -inf (an absurd logit): log density -inf, not NaN
         per_predicate = (m + np.log(np.exp(comp - m).sum(axis=-1, keepdims=True)))[..., 0]
         return per_predicate.sum(axis=1)

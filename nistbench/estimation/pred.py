@@ -40,10 +40,13 @@ class ImageInput:
         image = frame.get("image")
         if image is None:
             try:
-                return np.array([frame[c] for c in self.columns], dtype=float)
+                x = np.array([frame[c] for c in self.columns], dtype=float)
             except KeyError:
                 raise EstimatorError("an image method's online step needs the frame's 'image' or its emb:* "
                                      "columns") from None
+            if not np.isfinite(x).all():
+                raise EstimatorError("the frame has non-finite image embeddings")
+            return x
         if self._backbone is None:
             from nistbench.estimation.backbone import load_backbone
 
@@ -62,7 +65,16 @@ def backbone_fingerprint(spec: str) -> str:
 
 
 def action_indices(frames: pd.DataFrame, actions: tuple[str, ...]) -> np.ndarray:
+    if "action" not in frames:
+        raise EstimatorError("the frames table has no 'action' column (the active primitive)")
     return np.array([action_index(a, actions) for a in frames["action"]], dtype=int)
+
+
+def frame_action(frame: Mapping, actions: tuple[str, ...]) -> int:
+    """The action index of one online frame (the key must be there; its value may be None: Prepare)."""
+    if "action" not in frame:
+        raise EstimatorError("the frame has no 'action' (the active primitive; None before the first one)")
+    return action_index(frame["action"], actions)
 
 
 def action_index(action, actions: tuple[str, ...]) -> int:
@@ -92,7 +104,8 @@ def counted_filter(est: Estimator, frames: pd.DataFrame, domain, smoothing: floa
     states, actions = [s for s, _ in runs], [a for _, a in runs]
     log_t = transition_from_counts(states, actions, len(domain.states), len(domain.actions), smoothing=smoothing,
                                    allowed=allowed_transitions(domain))
-    return log_t, prior_from_counts(states, len(domain.states), smoothing=smoothing)
+    initial = np.isin(domain.state_names, list(domain.initial))
+    return log_t, prior_from_counts(states, len(domain.states), smoothing=smoothing, allowed=initial)
 
 
 @register
@@ -120,6 +133,8 @@ class Pred(Estimator):
     def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> Pred:
         if val_frames is None:
             raise EstimatorError("Pred fits its observation models on validation frames: pass val_frames")
+        self._training(train_frames, "training")
+        self._training(val_frames, "validation")
         domain = self._domain()
         self.states_, self.actions_ = domain.state_names, domain.actions
         self.fingerprint_ = backbone_fingerprint(self.backbone) if "visual" in self.modalities else None
@@ -151,12 +166,14 @@ class Pred(Estimator):
         return np.concatenate([self.classifiers_[m].logits(x[m]) for m in self.modalities], axis=1)
 
     def predict_proba(self, run_frames: pd.DataFrame) -> np.ndarray:
+        self._check_fitted()
         x, ordered = self._inputs(self._one_run(run_frames), self.fingerprint_)
         actions = action_indices(ordered, self.actions_)
         return forward_filter(self.log_prior_, self.log_transition_,
                               self.observation_.log_likelihood(self._logits(x), actions), actions)
 
     def online(self) -> Tracker:
+        self._check_fitted()
         return _PredTracker(self)
 
 
@@ -211,6 +228,6 @@ class _PredTracker(Tracker):
         self.filter.reset()
 
     def step(self, frame: Mapping) -> np.ndarray:
-        a = action_index(frame.get("action"), self.est.actions_)
+        a = frame_action(frame, self.est.actions_)
         loglik = self.est.observation_.log_likelihood(self.est._logits(self.inputs(frame)), np.array([a]))[0]
         return self.filter.step(loglik, a)

@@ -21,7 +21,8 @@ from sklearn.metrics import f1_score
 from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
 from nistbench.estimation.embeddings import image_views
 from nistbench.estimation.encoders import (TRAINING, NumpyMLP, Standardizer, balanced_draw, log_softmax, mlp,
-                                           seed_torch)
+                                           seed_torch,
+                                           torch_threads)
 from nistbench.estimation.features import MODALITIES, image_features, table_inputs
 from nistbench.estimation.pred import FrameInputs, backbone_fingerprint
 
@@ -70,6 +71,11 @@ class State(Estimator):
         self.window = window
 
     def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> State:
+        with torch_threads(1):
+            return self._fit(train_frames, val_frames)
+
+    def _fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None) -> State:
+        self._training(train_frames, "training")
         domain = self._domain()
         self.states_, self.actions_ = domain.state_names, domain.actions
         self.fingerprint_ = backbone_fingerprint(self.backbone) if "visual" in self.modalities else None
@@ -135,10 +141,12 @@ class State(Estimator):
         return {m: self.standardizers_[m](v[0] if m == "visual" else v) for m, v in x.items()}
 
     def predict_proba(self, run_frames: pd.DataFrame) -> np.ndarray:
+        self._check_fitted()
         x, _ = modality_inputs(self, self._one_run(run_frames))
         return np.exp(log_softmax(self._logits(self._standardized(x))))
 
     def online(self) -> Tracker:
+        self._check_fitted()
         return _StateTracker(self)
 
 
@@ -156,8 +164,6 @@ class StateImage(State):
 
 class _StateTracker(Tracker):
     def __init__(self, est: State) -> None:
-        if not hasattr(est, "head_"):
-            raise EstimatorError("fit the estimator before tracking")
         self.est = est
         self.inputs = FrameInputs(est.modalities, contact_force_n=est.contact_force_n, window=est.window,
                                   backbone=est.backbone, fingerprint=est.fingerprint_, image_dim=est.image_dim_)

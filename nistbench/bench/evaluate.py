@@ -1,0 +1,255 @@
+"""The benchmark harness: every method on every fold of a protocol (``nistbench eval``).
+
+A *cell* is one (method, fold): fit on the fold's training and validation runs, predict each test run, keep
+the per-frame estimates and the belief of the true state. Cells are independent, so they run in parallel
+processes (``jobs``) and each is written to ``OUT/cells/<method>__fold<k>.json`` as soon as it finishes; a rerun
+skips the cells whose file holds the same configuration key, so an interrupted benchmark resumes and a
+finished one is only re-scored. Scores (``nistbench.bench.report``) are computed from the cell files.
+
+The configuration (dataset content, labels, splits, backbone, methods' parameters) is resolved once and
+written to ``OUT/config.json`` with the split ids in ``OUT/splits.json``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import json
+import multiprocessing
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from nistbench import __version__
+from nistbench.atomic import write_atomic
+from nistbench.bench import splits as sp
+from nistbench.errors import NistbenchError
+
+FORMAT = "nistbench-eval/1"
+
+
+class EvalError(NistbenchError):
+    """The benchmark cannot run on this dataset, labels, split or method list."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    dataset: str
+    protocol: str
+    methods: tuple[str, ...] = ()
+    labels: str = "truth"
+    labels_root: str = "labels"
+    splits: str | None = None  # default labels/splits/<dataset>/<protocol>.json
+    backbone: str = "nist-simclr"
+    views: int = 2  # augmented image views for the learned baselines' training
+    seed: int = 0
+    params: dict = field(default_factory=dict)  # method name -> constructor parameters (e.g. epochs)
+
+    def __post_init__(self) -> None:
+        from nistbench.estimation.base import PAPER_METHODS, resolve_method
+
+        if self.protocol not in sp.PROTOCOLS:
+            raise EvalError(f"unknown protocol {self.protocol!r}; protocols are {', '.join(sp.PROTOCOLS)}")
+        try:
+            methods = tuple(resolve_method(m) for m in (self.methods or PAPER_METHODS))
+        except NistbenchError as exc:
+            raise EvalError(str(exc)) from None
+        object.__setattr__(self, "methods", tuple(dict.fromkeys(methods)))
+
+    @property
+    def dataset_name(self) -> str:
+        return Path(self.dataset).resolve().name
+
+    def splits_path(self) -> Path:
+        return Path(self.splits) if self.splits else Path(self.labels_root) / "splits" / self.dataset_name / \
+            f"{self.protocol}.json"
+
+
+def default_out(config: EvalConfig) -> Path:
+    return Path("benchmarks") / "results" / config.dataset_name / config.protocol
+
+
+# --- preparing: the dataset, labels, splits and one frames table ------------------------------------------------
+
+@dataclass
+class Prepared:
+    config: EvalConfig
+    table: pd.DataFrame  # frames with ``label`` and image embeddings
+    folds: list[dict]
+    keys: dict[str, str]  # per method: hashes everything its cells' results depend on
+    resolved: dict
+
+
+def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
+    """Check the dataset, labels and splits, and build the frames table every cell reads."""
+    from nistbench.dataset import Dataset
+    from nistbench.estimation.backbone import load_backbone
+    from nistbench.estimation.embeddings import with_embeddings
+    from nistbench.estimation.fitting import labelled_frames
+
+    ds = Dataset.open(config.dataset)
+    path = config.splits_path()
+    if not path.exists():
+        raise EvalError(f"no published {config.protocol} split for {ds.name} at {path}; write one with "
+                        f"`nistbench splits {config.dataset}` or pass --splits")
+    split = sp.read(path)
+    if split["protocol"] != config.protocol:
+        raise EvalError(f"{path} is a {split['protocol']} split, not {config.protocol}")
+    sp.check_matches(split, ds.run_ids, path=path)
+    table = labelled_frames(ds, config.labels, annotator_root=Path(config.labels_root), progress=progress)
+    _check_folds(table, split["folds"])
+    backbone = load_backbone(config.backbone)
+    table = with_embeddings(table, ds, backbone=backbone, views=config.views, progress=progress)
+    resolved = {"format": FORMAT, "nistbench": __version__, **asdict(config), "methods": list(config.methods),
+                "dataset_name": ds.name, "splits_file": str(path), "backbone_fingerprint": backbone.fingerprint,
+                "runs": {r: c for r, c in zip(ds.manifest["run_id"], ds.manifest["content_key"])},
+                "labels_digest": hashlib.sha256(pd.util.hash_pandas_object(
+                    table[["run_id", "frame", "label"]].astype(str), index=False).values.tobytes()).hexdigest()[:16],
+                "parameters": {m: _parameters(m, config) for m in config.methods}}
+    base = {k: v for k, v in resolved.items() if k not in ("methods", "nistbench", "parameters", "params")}
+    keys = {m: hashlib.sha256(json.dumps({**base, "method": m, "parameters": resolved["parameters"][m]},
+                                         sort_keys=True, default=str).encode()).hexdigest()[:16]
+            for m in config.methods}
+    return Prepared(config, table, split["folds"], keys, {**resolved, "keys": keys, "folds": split["folds"]})
+
+
+def _parameters(method: str, config: EvalConfig) -> dict:
+    from nistbench.estimation.base import create
+
+    est = create(method, **_constructor(method, config))
+    return {k: v for k, v in est.get_params().items()}
+
+
+def _constructor(method: str, config: EvalConfig) -> dict:
+    params = {"target": "label", "random_state": config.seed, **config.params.get(method, {})}
+    if method != "Manual":
+        params["backbone"] = config.backbone
+    return params
+
+
+def _check_folds(table: pd.DataFrame, folds: list[dict]) -> None:
+    """Every state labelled anywhere in the dataset has training frames in every fold."""
+    by_run = table.groupby("run_id", observed=True)["label"].agg(lambda s: set(s))
+    every = set().union(*by_run.values)
+    for fold in folds:
+        have = set().union(*(by_run[r] for r in fold["train"]))
+        missing = sorted(every - have)
+        if missing:
+            where = f"fold {fold['fold']}" + (f" (held-out task {fold['task']})" if "task" in fold else "")
+            raise EvalError(f"{where}: state(s) {', '.join(missing)} have no training frame; the learned methods "
+                            f"cannot estimate them (record or label more runs, or change the split)")
+
+
+# --- cells --------------------------------------------------------------------------------------------------
+
+def cell_name(method: str, fold: dict) -> str:
+    return f"{method}__fold{fold['fold']:02d}" + (f"-{fold['task']}" if "task" in fold else "")
+
+
+_TABLE: pd.DataFrame | None = None  # the frames table in a worker process
+
+
+def _init_worker(table_path: str) -> None:
+    global _TABLE
+    import torch
+
+    torch.set_num_threads(1)
+    _TABLE = pd.read_parquet(table_path)
+
+
+def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig) -> dict:
+    """Fit ``method`` on the fold's training/validation runs and estimate its test runs: per run, the true and
+    estimated state indices, the belief of the true state and the frame times."""
+    from nistbench.domain import load_domain
+    from nistbench.estimation.base import create
+
+    domain = load_domain()
+    est = create(method, **_constructor(method, config))
+    train, val = table[table.run_id.isin(fold["train"])], table[table.run_id.isin(fold["val"])]
+    t0 = time.perf_counter()
+    est.fit(train, val)
+    fit_s = time.perf_counter() - t0
+    runs, t0 = {}, time.perf_counter()
+    test = table[table.run_id.isin(fold["test"])]
+    for run_id, run in test.groupby("run_id", observed=True):
+        run = run.sort_values("frame")
+        beliefs = est.predict_proba(run)
+        y = np.array([domain.state_index(s) for s in run["label"]])
+        runs[str(run_id)] = {"true": y.tolist(), "pred": np.argmax(beliefs, axis=1).tolist(),
+                             "p_true": np.round(beliefs[np.arange(len(y)), y], 8).tolist(),
+                             "t_s": np.round(run["t_s"].to_numpy(float), 4).tolist(),
+                             "task": str(run["task"].iloc[0])}
+    return {"method": method, "fold": fold["fold"], "task": fold.get("task"), "fit_s": round(fit_s, 3),
+            "predict_s": round(time.perf_counter() - t0, 3), "runs": runs}
+
+
+def _worker_cell(method: str, fold: dict, config: EvalConfig) -> dict:
+    return run_cell(_TABLE, method, fold, config)
+
+
+def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
+             progress: bool = False, log=None) -> Path:
+    """Run every missing cell of ``config`` into ``out`` (default ``benchmarks/results/<dataset>/<protocol>``),
+    then write the tables and plots; returns ``out``. Finished cells are kept if a cell fails or on Ctrl-C."""
+    from nistbench.bench.report import write_report
+    from nistbench.progress import track
+
+    out = Path(out) if out is not None else default_out(config)
+    prep = prepare(config, progress=progress)
+    cells_dir = out / "cells"
+    write_atomic(out / "config.json", json.dumps({k: v for k, v in prep.resolved.items() if k != "folds"},
+                                                 indent=1, default=str))
+    write_atomic(out / "splits.json", json.dumps({"protocol": config.protocol, "folds": prep.folds}, indent=1))
+    todo, kept = [], 0
+    for fold in prep.folds:
+        for method in config.methods:
+            path = cells_dir / f"{cell_name(method, fold)}.json"
+            if not rerun and path.exists() and _cell_key(path) == prep.keys[method]:
+                kept += 1
+            else:
+                todo.append((method, fold))
+    if log and kept:
+        log(f"{kept} finished cell(s) kept (--rerun to redo them)")
+    todo.sort(key=lambda mf: config.methods.index(mf[0]))  # slow methods of every fold interleave
+
+    def save(result: dict) -> None:
+        fold = next(f for f in prep.folds if f["fold"] == result["fold"] and f.get("task") == result["task"])
+        write_atomic(cells_dir / f"{cell_name(result['method'], fold)}.json",
+                     json.dumps({"key": prep.keys[result["method"]], **result}, separators=(",", ":")))
+
+    if todo and jobs > 1:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            table_path = str(Path(tmp) / "frames.parquet")
+            prep.table.to_parquet(table_path)
+            ctx = multiprocessing.get_context("spawn")
+            with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
+                                        initargs=(table_path,)) as pool:
+                futures = [pool.submit(_worker_cell, m, f, config) for m, f in todo]
+                try:
+                    for fut in track(cf.as_completed(futures), "benchmark cells", total=len(futures),
+                                     enabled=progress):
+                        save(fut.result())
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+    else:
+        for method, fold in track(todo, "benchmark cells", total=len(todo), enabled=progress):
+            save(run_cell(prep.table, method, fold, config))
+    write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f)}.json" for f in prep.folds
+                                      for m in config.methods])
+    return out
+
+
+def _cell_key(path: Path) -> str | None:
+    try:
+        with open(path) as f:
+            head = f.read(64)
+        return json.loads(head[:head.index(",")] + "}")["key"]
+    except (OSError, ValueError, KeyError):
+        return None
