@@ -73,7 +73,7 @@ def main() -> None:
     print("| method | fit s | fit / Pred-MF | test acc | test mean F1 | step p50 µs | step p99 µs | "
           "step / Manual (p50) | from image p50 µs | from image p99 µs |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    rows, base_fit, base_step = [], None, None
+    base_fit, base_step = None, None
     for name in ["Manual", "Pred-MF"] + [n for n in args.methods.split(",") if n not in ("Manual", "Pred-MF")]:
         est = create(name, target="truth_state")
         t0 = time.perf_counter()

@@ -309,6 +309,81 @@ def fit(
     out.print(f"wrote {path}")
 
 
+@app.command("eval")
+def eval_(
+    dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")],
+    protocol: Annotated[str, typer.Option(help="kfold (5 folds over runs) or loto (leave one task out).")],
+    methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: the paper's eight).")]
+    = None,
+    jobs: Annotated[int, typer.Option(min=1, help="Cells (method x fold) run in parallel processes.")] = 1,
+    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Results folder (default: "
+                                                               "benchmarks/results/<dataset>/<protocol>).")] = None,
+    labels: Annotated[str, typer.Option(help="Label set: annotator name under labels/<dataset>/, or a folder.")]
+    = "truth",
+    splits_file: Annotated[Optional[Path], typer.Option("--splits", help="Split file (default: the published "
+                                                                        "labels/splits/<dataset>/<protocol>.json).")]
+    = None,
+    backbone: Annotated[str, typer.Option(help="Image backbone: 'nist-simclr' or a checkpoint file.")]
+    = "nist-simclr",
+    rerun: Annotated[bool, typer.Option(help="Redo finished cells too.")] = False,
+    root: Annotated[Path, _ROOT] = Path("labels"),
+) -> None:
+    """Train and score every method on every fold of a protocol; write tables, plots and the configuration."""
+    from nistbench.bench.evaluate import EvalConfig, evaluate
+
+    try:
+        config = EvalConfig(dataset=str(dataset), protocol=protocol,
+                            methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods else (),
+                            labels=labels, labels_root=str(root), splits=str(splits_file) if splits_file else None,
+                            backbone=backbone)
+        path = evaluate(config, out=out_dir, jobs=jobs, rerun=rerun, progress=True, log=out.print)
+    except NistbenchError as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        err.print("interrupted: finished cells are kept; run the same command again to resume")
+        raise typer.Exit(130) from None
+    import pandas as pd
+
+    summ = pd.read_csv(path / "summary.csv")
+    table = Table("method", "accuracy", "mean F1", "acc 95% CI", "latency s", "missed", "NLL", "fit s",
+                  title=f"{config.dataset_name}: {protocol}, {len(summ)} methods")
+    for r in summ.itertuples():
+        table.add_row(r.method, f"{r.accuracy_mean:.3f} ± {r.accuracy_std:.3f}",
+                      f"{r.mean_f1_mean:.3f} ± {r.mean_f1_std:.3f}", f"[{r.accuracy_ci_low:.3f}, "
+                      f"{r.accuracy_ci_high:.3f}]", f"{r.latency_s_mean:.2f}", f"{r.missed_mean:.2f}",
+                      f"{r.nll_mean:.2f}", f"{r.fit_s_mean:.1f}")
+    out.print(table)
+    out.print(f"wrote {path}/ (summary.md, results.csv/json, per_state_f1, confusion/, scores.png)")
+
+
+@app.command()
+def regression(
+    work: Annotated[Path, typer.Option(help="Folder for the CI dataset, its labels and results (kept, resumed).")]
+    = Path("data"),
+    refresh: Annotated[bool, typer.Option(help="Rewrite benchmarks/expected/nist-sim-ci.json with these "
+                                               "numbers (on purpose: a method changed).")] = False,
+    jobs: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
+) -> None:
+    """The CI regression benchmark: record nist-sim-ci, run kfold on every method, compare with the expected
+    numbers; exit 1 if any method's accuracy or mean F1 moved beyond the tolerance."""
+    from nistbench.bench.regression import run_regression
+
+    try:
+        r = run_regression(work, jobs=jobs, refresh=refresh, progress=True, log=out.print)
+    except NistbenchError as exc:
+        _fail(exc)
+    table = Table("method", "metric", "expected", "measured", "delta", "", title="nist-sim-ci regression")
+    for row in r.table.itertuples():
+        table.add_row(row.method, row.metric, f"{row.expected}", f"{row.measured}", f"{row.delta:+.4f}"
+                      if row.delta is not None and row.delta == row.delta else "-", "ok" if row.ok else "MOVED")
+    out.print(table)
+    if r.failed:
+        err.print(f"[bold red]regression:[/] {len(r.failed)} number(s) moved beyond the tolerance: "
+                  + "; ".join(r.failed), highlight=False, soft_wrap=True)
+        raise typer.Exit(1)
+    out.print("every method within tolerance")
+
+
 labels_app = typer.Typer(help="Label sets: write from ground truth, check, compare annotators.",
                          no_args_is_help=True)
 app.add_typer(labels_app, name="labels")

@@ -1,10 +1,12 @@
-"""Write benchmarks/datasets/nist-sim-v1.yaml from the code's defaults (run after changing a default on purpose;
-a changed default changes the dataset, so give it a new name). tests/test_sim_dataset.py checks they agree."""
+"""Write benchmarks/datasets/nist-sim-v1.yaml and nist-sim-ci.yaml from the code's defaults (run after changing a
+default on purpose; a changed default changes the dataset, so give it a new name). tests/test_sim_dataset.py and
+tests/test_regression.py check they agree."""
 
 from pathlib import Path
 
 import yaml
 
+from nistbench.bench.regression import ci_definition
 from nistbench.sim.dataset import DatasetDefinition
 
 HEADER = """\
@@ -18,3 +20,12 @@ HEADER = """\
 path = Path(__file__).resolve().parents[1] / "benchmarks" / "datasets" / "nist-sim-v1.yaml"
 path.write_text(HEADER + yaml.safe_dump(DatasetDefinition().to_dict(), sort_keys=False))
 print(f"wrote {path}")
+
+CI_HEADER = """\
+# nist-sim-ci: the small deterministic dataset of the CI regression benchmark (`nistbench regression`), the
+# test scale of nist-sim-v1 (64 px images, a 10 s search, 25 s runs) with 5 runs per task and its own seeds.
+#   nistbench record --definition benchmarks/datasets/nist-sim-ci.yaml --out data/nist-sim-ci --jobs 2
+"""
+ci = path.parent / "nist-sim-ci.yaml"
+ci.write_text(CI_HEADER + yaml.safe_dump(ci_definition().to_dict(), sort_keys=False))
+print(f"wrote {ci}")

@@ -2,7 +2,7 @@
 
 A *cell* is one (method, fold): fit on the fold's training and validation runs, predict each test run, keep
 the per-frame estimates and the belief of the true state. Cells are independent, so they run in parallel
-processes (``jobs``) and each is written to ``OUT/cells/<method>__fold<k>.json`` as soon as it finishes; a rerun
+processes (``jobs``) and each is written to ``OUT/cells/<method>__fold<k>.json.gz`` as soon as it finishes; a rerun
 skips the cells whose file holds the same configuration key, so an interrupted benchmark resumes and a
 finished one is only re-scored. Scores (``nistbench.bench.report``) are computed from the cell files.
 
@@ -155,8 +155,10 @@ _TABLE: pd.DataFrame | None = None  # the frames table in a worker process
 def _init_worker(table_path: str) -> None:
     global _TABLE
     import torch
+    from threadpoolctl import threadpool_limits
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)  # one core per cell: jobs cells share the machine's cores
+    threadpool_limits(1)  # numpy's BLAS too (scikit-learn's logistic regressions)
     _TABLE = pd.read_parquet(table_path)
 
 
@@ -186,14 +188,18 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig) -
             "predict_s": round(time.perf_counter() - t0, 3), "runs": runs}
 
 
-def _worker_cell(method: str, fold: dict, config: EvalConfig) -> dict:
-    return run_cell(_TABLE, method, fold, config)
+def _worker_fold(methods: list[str], fold: dict, config: EvalConfig) -> list[dict]:
+    return [run_cell(_TABLE, m, fold, config) for m in methods]
 
 
 def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
              progress: bool = False, log=None) -> Path:
     """Run every missing cell of ``config`` into ``out`` (default ``benchmarks/results/<dataset>/<protocol>``),
-    then write the tables and plots; returns ``out``. Finished cells are kept if a cell fails or on Ctrl-C."""
+    then write the tables and plots; returns ``out``. Finished cells are kept if a cell fails or on Ctrl-C.
+
+    The unit of work is a fold: one process fits a fold's methods one after the other, so the parts Pred and
+    its ablations share (features, predicate classifiers, mixtures) are computed once per fold (memoized by
+    content in ``nistbench.estimation``); the unit of results and of resuming is the cell."""
     from nistbench.bench.report import write_report
     from nistbench.progress import track
 
@@ -205,21 +211,25 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
     write_atomic(out / "splits.json", json.dumps({"protocol": config.protocol, "folds": prep.folds}, indent=1))
     todo, kept = [], 0
     for fold in prep.folds:
+        methods = []
         for method in config.methods:
-            path = cells_dir / f"{cell_name(method, fold)}.json"
+            path = cells_dir / f"{cell_name(method, fold)}.json.gz"
             if not rerun and path.exists() and _cell_key(path) == prep.keys[method]:
                 kept += 1
             else:
-                todo.append((method, fold))
+                methods.append(method)
+        if methods:
+            todo.append((methods, fold))
     if log and kept:
         log(f"{kept} finished cell(s) kept (--rerun to redo them)")
-    todo.sort(key=lambda mf: config.methods.index(mf[0]))  # slow methods of every fold interleave
 
-    def save(result: dict) -> None:
-        fold = next(f for f in prep.folds if f["fold"] == result["fold"] and f.get("task") == result["task"])
-        write_atomic(cells_dir / f"{cell_name(result['method'], fold)}.json",
-                     json.dumps({"key": prep.keys[result["method"]], **result}, separators=(",", ":")))
+    def save(results: list[dict]) -> None:
+        for result in results:
+            fold = next(f for f in prep.folds if f["fold"] == result["fold"] and f.get("task") == result["task"])
+            write_cell(cells_dir / f"{cell_name(result['method'], fold)}.json.gz",
+                       {"key": prep.keys[result["method"]], **result})
 
+    label = f"benchmark folds ({sum(len(m) for m, _ in todo)} cells)"
     if todo and jobs > 1:
         import tempfile
 
@@ -229,27 +239,38 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
             ctx = multiprocessing.get_context("spawn")
             with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
                                         initargs=(table_path,)) as pool:
-                futures = [pool.submit(_worker_cell, m, f, config) for m, f in todo]
+                futures = [pool.submit(_worker_fold, m, f, config) for m, f in todo]
                 try:
-                    for fut in track(cf.as_completed(futures), "benchmark cells", total=len(futures),
-                                     enabled=progress):
+                    for fut in track(cf.as_completed(futures), label, total=len(futures), enabled=progress):
                         save(fut.result())
                 except BaseException:
                     for f in futures:
                         f.cancel()
                     raise
     else:
-        for method, fold in track(todo, "benchmark cells", total=len(todo), enabled=progress):
-            save(run_cell(prep.table, method, fold, config))
-    write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f)}.json" for f in prep.folds
+        for methods, fold in track(todo, label, total=len(todo), enabled=progress):
+            save([run_cell(prep.table, m, fold, config) for m in methods])
+    write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f)}.json.gz" for f in prep.folds
                                       for m in config.methods])
     return out
 
 
+def write_cell(path: Path, cell: dict) -> Path:
+    """A cell file: gzipped JSON (per-frame estimates are most of a benchmark's bytes)."""
+    import gzip
+
+    return write_atomic(path, gzip.compress(json.dumps(cell, separators=(",", ":")).encode(), mtime=0))
+
+
+def read_cell(path: Path) -> dict:
+    import gzip
+
+    with gzip.open(path, "rt") as f:
+        return json.load(f)
+
+
 def _cell_key(path: Path) -> str | None:
     try:
-        with open(path) as f:
-            head = f.read(64)
-        return json.loads(head[:head.index(",")] + "}")["key"]
-    except (OSError, ValueError, KeyError):
+        return read_cell(path)["key"]
+    except (OSError, ValueError, KeyError, EOFError):
         return None

@@ -2,9 +2,9 @@
 
 Per cell (method x fold), over the fold's test frames: ``accuracy``, ``mean_f1`` (``frame_scores``), per-state
 F1, the mean transition-detection latency of the entries detected (``latency_s``) and the share missed
-(``missed``), and the mean NLL of the true state (``nll``). Across folds: mean and std. Over runs: a bootstrap
-95% interval of the pooled accuracy and mean F1 (the test runs of every fold resampled with replacement; a run
-tested in several folds counts once per fold). Written beside the cells:
+(``missed``), and the mean NLL of the true state (``nll``). Across folds: mean and std. Pooled over the test
+frames of every fold: accuracy and mean F1, with a bootstrap 95% interval (the test runs of every fold
+resampled with replacement; a run tested in several folds counts once per fold). Written beside the cells:
 
 * ``results.csv`` / ``results.json``: tidy, one row per method x fold x metric;
 * ``summary.md`` / ``summary.csv``: method x metrics (mean ± std, interval);
@@ -16,7 +16,6 @@ tested in several folds counts once per fold). Written beside the cells:
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +23,6 @@ import pandas as pd
 
 from nistbench.atomic import write_atomic
 from nistbench.bench.metrics import frame_scores, transition_latencies
-from nistbench.dataset.manifest import write_parquet_atomic  # noqa: F401  (same atomic conventions)
 
 METRICS = ("accuracy", "mean_f1", "latency_s", "missed", "nll")
 LABELS = {"accuracy": "accuracy", "mean_f1": "mean F1", "latency_s": "latency s", "missed": "missed",
@@ -33,11 +31,9 @@ PROTOCOL_TITLES = {"kfold": "offline (5-fold)", "loto": "generalization (leave o
 
 
 def read_cells(paths: list[Path]) -> list[dict]:
-    cells = []
-    for p in paths:
-        with open(p) as f:
-            cells.append(json.load(f))
-    return cells
+    from nistbench.bench.evaluate import read_cell
+
+    return [read_cell(p) for p in paths]
 
 
 def cell_scores(cell: dict, states: list[str]) -> dict:
@@ -103,7 +99,9 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
             v = np.array([s[metric] for s in scored], dtype=float)
             entry[f"{metric}_mean"] = float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
             entry[f"{metric}_std"] = float(np.nanstd(v)) if np.isfinite(v).any() else float("nan")
-        for metric in ("accuracy", "mean_f1"):
+        pooled = _scores_from_confusion(confusion[m][None])
+        for metric, value in zip(("accuracy", "mean_f1"), pooled):
+            entry[f"{metric}_pooled"] = float(value[0])
             entry[f"{metric}_ci_low"], entry[f"{metric}_ci_high"] = (float(x) for x in ci[metric])
         summary.append(entry)
     tidy = pd.DataFrame(rows)
@@ -127,12 +125,15 @@ def summary_markdown(summ: pd.DataFrame, resolved: dict) -> str:
     lines = [f"# {resolved['dataset_name']}: {title}", "",
              f"{len(resolved['folds'])} folds; labels `{resolved['labels']}`; backbone `{resolved['backbone']}` "
              f"({resolved['backbone_fingerprint']}); nistbench {resolved['nistbench']}. Mean ± std over folds; "
-             f"[95% bootstrap interval over test runs].", "",
+             f"then the score of all test frames pooled, with its 95% bootstrap interval over test runs. Pooled "
+             f"mean F1 can exceed the folds' mean: a fold whose test runs have few frames of a state scores "
+             f"that state's F1 on little data.", "",
              "| method | accuracy | mean F1 | latency s | missed | NLL | fit s |", "|---|---|---|---:|---:|---:|---:|"]
     for r in summ.itertuples():
-        lines.append(f"| {r.method} | {r.accuracy_mean:.3f} ± {r.accuracy_std:.3f} "
+        lines.append(f"| {r.method} | {r.accuracy_mean:.3f} ± {r.accuracy_std:.3f}; {r.accuracy_pooled:.3f} "
                      f"[{r.accuracy_ci_low:.3f}, {r.accuracy_ci_high:.3f}] | {r.mean_f1_mean:.3f} ± "
-                     f"{r.mean_f1_std:.3f} [{r.mean_f1_ci_low:.3f}, {r.mean_f1_ci_high:.3f}] | "
+                     f"{r.mean_f1_std:.3f}; {r.mean_f1_pooled:.3f} "
+                     f"[{r.mean_f1_ci_low:.3f}, {r.mean_f1_ci_high:.3f}] | "
                      f"{r.latency_s_mean:.2f} | {r.missed_mean:.2f} | {r.nll_mean:.2f} | {r.fit_s_mean:.1f} |")
     return "\n".join(lines) + "\n"
 
@@ -183,10 +184,11 @@ def _bars(ax, summ: pd.DataFrame, title: str) -> None:
         ax.bar(x + (k - 0.5) * 0.38, summ[f"{metric}_mean"], 0.38, yerr=summ[f"{metric}_std"], capsize=2,
                color=colour, label=LABELS[metric])
     ax.set_xticks(x, summ["method"], rotation=30, ha="right", fontsize=8)
-    ax.set_ylim(0, 1)
+    ax.set_ylim(0, 1.15)
+    ax.set_yticks(np.arange(0, 1.01, 0.2))
     ax.set_title(title, fontsize=10)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper center", ncol=2, frameon=False)
 
 
 def _save(fig, path: Path) -> None:

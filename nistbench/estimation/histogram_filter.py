@@ -98,7 +98,7 @@ class HistogramFilter(Estimator):
     def _fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None) -> HistogramFilter:
         self._training(train_frames, "training")
         domain = self._domain()
-        S, A, L, K = len(domain.states), len(domain.actions), self.sequence_length, self.n_observations
+        S, L, K = len(domain.states), self.sequence_length, self.n_observations
         self.states_, self.actions_ = domain.state_names, domain.actions
         self.fingerprint_ = backbone_fingerprint(self.backbone) if "visual" in self.modalities else None
         x, tr = modality_inputs(self, train_frames, views=True)

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 from sklearn.metrics import f1_score
 
-from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
+from nistbench.estimation.base import Estimator, Tracker, register
 from nistbench.estimation.embeddings import image_views
 from nistbench.estimation.encoders import (TRAINING, NumpyMLP, Standardizer, balanced_draw, log_softmax, mlp,
                                            seed_torch,
