@@ -1,0 +1,160 @@
+"""One run's labels being edited: the authoritative per-frame states, boundaries, undo/redo, autosave.
+
+The labeler (``nistbench label``) keeps the labels here, in Python; the viewer only shows them. Every frame
+always has a state: a run without labels starts as its pre-label, or as the domain's initial state
+everywhere. The edits are the labeler's keys:
+
+* ``set_state(frame, state)``: the state from ``frame`` onward, up to the next boundary (the segment holding
+  ``frame`` is split there);
+* ``remove_boundary(frame)``: the boundary nearest ``frame`` goes; the later segment takes the earlier one's
+  state;
+* ``undo()`` / ``redo()``.
+
+After every change the file is saved atomically (``nistbench.labels.labelset.write``), keeping the previous
+version as ``.bak``, so a crash or Ctrl-C loses nothing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from nistbench.domain import Domain
+from nistbench.labels.labelset import LabelError, RunLabels, read, segments_from_frames, write
+
+UNDO_DEPTH = 500
+
+
+class LabelSession:
+    def __init__(self, *, run_id: str, frame_t_ns: np.ndarray, states: np.ndarray, domain: Domain,
+                 annotator: str, path: str | Path | None = None) -> None:
+        self.run_id, self.domain, self.annotator = run_id, domain, annotator
+        self.frame_t = np.asarray(frame_t_ns, dtype=np.int64)
+        self.states = np.asarray(states, dtype=object).copy()
+        if len(self.states) != len(self.frame_t) or not len(self.frame_t):
+            raise LabelError(f"run {run_id}: {len(self.frame_t)} frames but {len(self.states)} states")
+        self._check_states(self.states)
+        self.path = Path(path) if path is not None else None
+        self._undo: list[np.ndarray] = []
+        self._redo: list[np.ndarray] = []
+        self.saves = 0
+
+    @classmethod
+    def open(cls, path: str | Path, *, run_id: str, frame_t_ns: np.ndarray, domain: Domain, annotator: str,
+             prelabel: np.ndarray | None = None) -> LabelSession:
+        """The run's labels from ``path`` if it exists (refusing another domain's), else the pre-label, else
+        the domain's initial state on every frame."""
+        path = Path(path)
+        frame_t = np.asarray(frame_t_ns, dtype=np.int64)
+        if path.exists():
+            labels = read(path)
+            if labels.domain != (domain.name, domain.version):
+                raise LabelError(f"labelled for domain {labels.domain[0]!r} v{labels.domain[1]}, not "
+                                 f"{domain.name!r} v{domain.version}; label it under another annotator name",
+                                 path=path)
+            states = labels.states_at(frame_t)
+            states = np.where(states == None, domain.initial[0], states)  # noqa: E711 - frames the file missed
+        elif prelabel is not None:
+            states = np.asarray(prelabel, dtype=object)
+        else:
+            states = np.full(len(frame_t), domain.initial[0], dtype=object)
+        return cls(run_id=run_id, frame_t_ns=frame_t, states=states, domain=domain, annotator=annotator, path=path)
+
+    # --- queries ----------------------------------------------------------------------------------------------
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.states)
+
+    def boundaries(self) -> np.ndarray:
+        """Frames where a new segment starts (the first frame excluded)."""
+        return np.flatnonzero(self.states[1:] != self.states[:-1]) + 1
+
+    def segments(self):
+        return segments_from_frames(self.frame_t, self.states)
+
+    def next_boundary(self, frame: int) -> int | None:
+        b = self.boundaries()
+        after = b[b > frame]
+        return int(after[0]) if len(after) else None
+
+    def previous_boundary(self, frame: int) -> int | None:
+        b = self.boundaries()
+        before = b[b < frame]
+        return int(before[-1]) if len(before) else None
+
+    def labels(self) -> RunLabels:
+        return RunLabels(run_id=self.run_id, annotator=self.annotator,
+                         domain=(self.domain.name, self.domain.version), segments=self.segments())
+
+    # --- edits ------------------------------------------------------------------------------------------------
+
+    def set_state(self, frame: int, state: str) -> bool:
+        """``state`` from ``frame`` up to the next boundary; returns whether anything changed."""
+        self._check_states([state])
+        frame = self._frame(frame)
+        end = self.next_boundary(frame) or self.n_frames
+        if (self.states[frame:end] == state).all():
+            return False
+        self._push()
+        self.states[frame:end] = state
+        self._changed()
+        return True
+
+    def remove_boundary(self, frame: int) -> int | None:
+        """Remove the boundary nearest ``frame`` (the later segment takes the earlier state); returns the frame
+        of the boundary removed, or None if the run has a single segment."""
+        b = self.boundaries()
+        if not len(b):
+            return None
+        at = int(b[np.argmin(np.abs(b - self._frame(frame)))])
+        end = self.next_boundary(at) or self.n_frames
+        self._push()
+        self.states[at:end] = self.states[at - 1]
+        self._changed()
+        return at
+
+    def undo(self) -> bool:
+        if not self._undo:
+            return False
+        self._redo.append(self.states.copy())
+        self.states = self._undo.pop()
+        self._changed()
+        return True
+
+    def redo(self) -> bool:
+        if not self._redo:
+            return False
+        self._undo.append(self.states.copy())
+        self.states = self._redo.pop()
+        self._changed()
+        return True
+
+    def save(self) -> Path | None:
+        """Write the labels (atomically; the previous version kept as ``.bak``)."""
+        if self.path is None:
+            return None
+        self.saves += 1
+        return write(self.path, self.labels())
+
+    # --- internals --------------------------------------------------------------------------------------------
+
+    def _frame(self, frame: int) -> int:
+        if not 0 <= frame < self.n_frames:
+            raise LabelError(f"frame {frame} is outside run {self.run_id} (0..{self.n_frames - 1})")
+        return int(frame)
+
+    def _check_states(self, states) -> None:
+        unknown = sorted(set(states) - set(self.domain.state_names))
+        if unknown:
+            raise LabelError(f"unknown state(s) {', '.join(map(repr, unknown))}; the domain's states are "
+                             f"{', '.join(self.domain.state_names)}")
+
+    def _push(self) -> None:
+        self._undo.append(self.states.copy())
+        del self._undo[:-UNDO_DEPTH]
+        self._redo.clear()
+
+    def _changed(self) -> None:
+        self.save()
