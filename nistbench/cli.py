@@ -384,6 +384,33 @@ def regression(
     out.print("every method within tolerance")
 
 
+@app.command("label")
+def label_(
+    dataset: Annotated[Path, typer.Argument(help="Dataset folder.")],
+    run: Annotated[Optional[str], typer.Option(help="Run to open (default: the first without labels).")] = None,
+    annotator: Annotated[str, typer.Option(help="Your label set: labels/<dataset>/<annotator>/.")] = "default",
+    prelabel: Annotated[Optional[str], typer.Option(help="Start from 'truth' (simulated runs) or a saved "
+                                                         "estimator's predictions (MODEL_PATH from nistbench fit).")]
+    = None,
+    connect: Annotated[Optional[str], typer.Option(help="A running viewer's URL (rerun+http://127.0.0.1:9876/proxy)"
+                                                        "; default: spawn one on 127.0.0.1.")] = None,
+    headless: Annotated[bool, typer.Option(help="Spawn the viewer without a window (scripts, CI).")] = False,
+    root: Annotated[Path, _ROOT] = Path("labels"),
+) -> None:
+    """Label runs in the Rerun viewer: move the time cursor there, press keys here (? for help). Labels are
+    saved after every change; the previous version is kept as .bak."""
+    from nistbench.labels.labeler import label
+
+    try:
+        label(dataset, annotator=annotator, root=root, run=run, prelabel=prelabel, connect=connect,
+              headless=headless, say=out.print)
+    except NistbenchError as exc:
+        _fail(exc)
+    except KeyboardInterrupt:
+        err.print("interrupted: every change was already saved")
+        raise typer.Exit(130) from None
+
+
 labels_app = typer.Typer(help="Label sets: write from ground truth, check, compare annotators.",
                          no_args_is_help=True)
 app.add_typer(labels_app, name="labels")

@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The Debian packages nistbench needs beside pip: headless OpenGL for the simulator's wrist camera (EGL through
-# Mesa, OSMesa as the fallback). Installs only what is missing; uses sudo when not root. Safe to run repeatedly.
+# Mesa, OSMesa as the fallback), and Mesa's software Vulkan driver (lavapipe) so the Rerun viewer of
+# `nistbench label` runs on a machine without a GPU (and headless in CI). Installs only what is missing; uses
+# sudo when not root. Safe to run repeatedly.
 set -euo pipefail
-PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgbm1 libosmesa6)
+PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgbm1 libosmesa6 mesa-vulkan-drivers libvulkan1)
 if ! command -v dpkg-query >/dev/null || ! command -v apt-get >/dev/null; then
   echo "install-system-packages: not a Debian system; install EGL (Mesa) or OSMesa yourself" >&2
   exit 0

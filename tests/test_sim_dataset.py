@@ -177,8 +177,10 @@ def test_a_bad_definition_file_is_one_line(tmp_path, text, message):
 def test_ctrl_c_stops_the_workers_and_keeps_finished_runs(tmp_path):
     out = tmp_path / "d"
     cmd = [sys.executable, "-m", "nistbench.cli", "record", "--out", str(out), "--quick", "--jobs", "2"]
+    # A shell's background job ignores SIGINT and Python keeps that: restore the default so Ctrl-C arrives.
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "RERUN_ANALYTICS": "false"})
+                            env={**os.environ, "RERUN_ANALYTICS": "false"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not list((out / "runs").glob("*.mcap")) and time.monotonic() < deadline:
         time.sleep(0.1)

@@ -1,0 +1,210 @@
+"""The Rerun viewer of the labeler: spawn one (bound to 127.0.0.1) or connect to one, stream a run into it, and
+read or move its time cursor.
+
+The cursor is read through ``rerun.experimental.ViewerClient`` (gRPC, about 15 ms a call). That API is
+experimental, so :class:`Viewer` is the only code that touches it. Everything is logged on two timelines: ``frame``
+(the camera frame index, which the labeler works in) and ``time`` (seconds since the run's first message).
+The cursor is snapped to the nearest frame on either timeline.
+
+Runs are sent as columns (``send_columns``), not row by row; the row-by-row API is about 100x slower.
+"""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from nistbench.domain import Domain
+from nistbench.labels.labelset import LabelError
+
+FRAME, TIME = "frame", "time"
+APP_ID = "nistbench-label"
+
+
+class ViewerUnavailable(LabelError):
+    """No Rerun viewer to show the run in."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rerun_executable() -> str | None:
+    here = Path(sys.executable).parent / "rerun"  # the venv's, installed with rerun-sdk
+    return str(here) if here.exists() else shutil.which("rerun")
+
+
+class Viewer:
+    """A connection to a Rerun viewer (and the viewer process, when this spawned it)."""
+
+    def __init__(self, url: str, process: subprocess.Popen | None = None) -> None:
+        from rerun.experimental import ViewerClient
+
+        self.url, self.process = url, process
+        self.client = ViewerClient.connect(url)
+
+    @classmethod
+    def spawn(cls, *, headless: bool = False, port: int | None = None, timeout_s: float = 30.0) -> Viewer:
+        """Start a viewer listening on 127.0.0.1 only; ``headless`` runs it without a window (CI)."""
+        exe = _rerun_executable()
+        if exe is None:
+            raise ViewerUnavailable("the Rerun viewer is not installed: `pip install rerun-sdk==0.41.0` ships the "
+                                    "`rerun` binary; or start one elsewhere and pass --connect URL")
+        port = port or free_port()
+        cmd = [exe, "--bind", "127.0.0.1", "--port", str(port), "--hide-welcome-screen"] + \
+            (["--headless"] if headless else [])
+        log = Path(__import__("tempfile").mkstemp(prefix="nistbench-viewer-", suffix=".log")[1])
+        process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(log, "w"))
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if process.poll() is not None:
+                tail = log.read_text()[-600:]
+                hint = " (no graphics adapter: install Mesa's software Vulkan, `apt-get install mesa-vulkan-drivers`)" \
+                    if "adapter" in tail.lower() else ""
+                raise ViewerUnavailable(f"the Rerun viewer exited at start{hint}; its log: {log}")
+            try:
+                viewer = cls(url, process)
+                viewer.client.get_state()
+                return viewer
+            except Exception:  # noqa: BLE001 - not listening yet
+                if time.monotonic() > deadline:
+                    process.kill()
+                    raise ViewerUnavailable(f"the Rerun viewer did not answer on {url} within {timeout_s:.0f} s; "
+                                            f"its log: {log}") from None
+                time.sleep(0.2)
+
+    @classmethod
+    def connect(cls, url: str) -> Viewer:
+        try:
+            viewer = cls(url)
+            viewer.client.get_state()
+        except Exception as exc:  # noqa: BLE001 - the client raises several types
+            raise ViewerUnavailable(f"no Rerun viewer answers at {url} ({type(exc).__name__}); start one with "
+                                    f"`rerun --bind 127.0.0.1`, or leave out --connect to spawn one") from None
+        return viewer
+
+    def recording(self, run_id: str):
+        import rerun as rr
+
+        rec = rr.RecordingStream(APP_ID, recording_id=run_id)
+        rec.connect_grpc(self.url)
+        return rec
+
+    # --- the time cursor (the experimental API) ----------------------------------------------------------------
+
+    def cursor_frame(self, frame_offsets_ns: np.ndarray, recording_id: str | None = None) -> int | None:
+        """The frame under the time cursor, snapped to the nearest frame; None before the run is shown."""
+        state = self.client.get_state()
+        recs = [r for r in state.recordings if recording_id is None or str(r.store_id).endswith(recording_id)]
+        rec = next((r for r in recs if r.store_id == state.active_recording), recs[0] if recs else None)
+        if rec is None or rec.current_time is None:
+            return None
+        if rec.current_timeline == FRAME:
+            return int(np.clip(round(rec.current_time), 0, len(frame_offsets_ns) - 1))
+        if rec.current_timeline == TIME:
+            return int(np.argmin(np.abs(np.asarray(frame_offsets_ns) - rec.current_time)))
+        return None
+
+    def set_frame(self, frame: int) -> None:
+        self.client.set_time(FRAME, sequence=int(frame), play_state="paused")
+
+    def screenshot(self, path: str | Path) -> Path:
+        self.client.save_screenshot(str(path))
+        return Path(path)
+
+    def close(self) -> None:
+        if self.process is not None and self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+
+
+# --- streaming a run ---------------------------------------------------------------------------------------------
+
+def _indexes(rr, frames: np.ndarray, offsets_ns: np.ndarray):
+    return [rr.TimeColumn(FRAME, sequence=frames), rr.TimeColumn(TIME, duration=offsets_ns / 1e9)]
+
+
+def labels_entity(version: int) -> str:
+    return f"states/labels/v{version}"
+
+
+def blueprint(domain: Domain, *, prelabel: bool, version: int = 0):
+    """The labeling layout; the state lanes show version ``version`` of the labels (see ``send_labels``)."""
+    import rerun.blueprint as rrb
+
+    contents = [f"/{labels_entity(version)}", "/states/primitive"] + (["/states/prelabel"] if prelabel else [])
+    lanes = [rrb.StateTimelineView(origin="/states", contents=contents, name="labels | primitive | pre-label")]
+    plots = [rrb.TimeSeriesView(origin="/force", name="force (N)"),
+             rrb.TimeSeriesView(origin="/velocity", name="velocity (m/s)"),
+             rrb.TimeSeriesView(origin="/position", name="position (m)")]
+    if prelabel:
+        plots.append(rrb.TimeSeriesView(origin="/belief", name="pre-label belief"))
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Vertical(rrb.Spatial2DView(origin="/camera", name="wrist camera"), *lanes,
+                                    row_shares=[3, 1]),
+                       rrb.Vertical(*plots), column_shares=[2, 3]),
+        rrb.TimePanel(timeline=FRAME), collapse_panels=True)
+
+
+def stream_run(rec, run, table: pd.DataFrame, domain: Domain, *, prelabel_states: np.ndarray | None = None,
+               beliefs: np.ndarray | None = None) -> None:
+    """The run's frames into ``rec``: the wrist image, force/velocity/position per frame (interval means),
+    the active primitive, and the pre-label's states and belief curves."""
+    import rerun as rr
+
+    n = len(table)
+    frames = np.arange(n)
+    offsets = (table["t_ns"].to_numpy(np.int64) - run.start_ns)
+    idx = _indexes(rr, frames, offsets)
+    images = run.images
+    rec.send_columns("camera", indexes=idx, columns=rr.EncodedImage.columns(
+        blob=[bytes(b) for b in images["data"].iloc[:n]], media_type=["image/jpeg"] * n))
+    for group, cols in (("force", ("fx_n_mean", "fy_n_mean", "fz_n_mean")),
+                        ("velocity", ("vx_mps_mean", "vy_mps_mean", "vz_mps_mean")),
+                        ("position", ("x_m", "y_m", "z_m"))):
+        for c in cols:
+            rec.send_columns(f"{group}/{c.split('_')[0]}", indexes=idx,
+                             columns=rr.Scalars.columns(scalars=table[c].to_numpy(float)))
+    colors = [tuple(int(s.color.lstrip("#")[i:i + 2], 16) for i in (0, 2, 4)) for s in domain.states]
+    rec.log("states/prelabel", rr.StateConfiguration(values=list(domain.state_names), colors=colors), static=True)
+    actions = table["action"].fillna("(none)").astype(str).to_numpy()
+    rec.send_columns("states/primitive", indexes=idx, columns=rr.StateChange.columns(state=actions))
+    if prelabel_states is not None:
+        rec.send_columns("states/prelabel", indexes=idx,
+                         columns=rr.StateChange.columns(state=np.asarray(prelabel_states, dtype=str)))
+    if beliefs is not None:
+        for j, s in enumerate(domain.state_names):
+            rec.send_columns(f"belief/{s}", indexes=idx, columns=rr.Scalars.columns(scalars=beliefs[:, j]))
+
+
+def send_labels(rec, states: np.ndarray, offsets_ns: np.ndarray, version: int, domain: Domain,
+                *, prelabel: bool) -> None:
+    """Version ``version`` of the labels as its own lane entity, and the blueprint that shows it.
+
+    Rows logged at the same time do not replace each other in a state lane, so each version gets an entity
+    (``states/labels/v<k>``: a state at each boundary) and the blueprint switches the view to it; the data of
+    older versions is a few hundred bytes each."""
+    import rerun as rr
+
+    states = np.asarray(states, dtype=object)
+    change = np.flatnonzero(np.concatenate([[True], states[1:] != states[:-1]]))
+    colors = [tuple(int(s.color.lstrip("#")[i:i + 2], 16) for i in (0, 2, 4)) for s in domain.states]
+    entity = labels_entity(version)
+    rec.log(entity, rr.StateConfiguration(values=list(domain.state_names), colors=colors), static=True)
+    rec.send_columns(entity, indexes=_indexes(rr, change, np.asarray(offsets_ns)[change]),
+                     columns=rr.StateChange.columns(state=states[change].astype(str)))
+    rec.send_blueprint(blueprint(domain, prelabel=prelabel, version=version), make_active=True)
+    rec.flush()
