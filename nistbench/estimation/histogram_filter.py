@@ -24,7 +24,6 @@ N / 10 sequences, batch 64; the epoch with the best validation mean F1 is kept. 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
@@ -33,9 +32,8 @@ from sklearn.metrics import f1_score
 from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
 from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, seed_torch, torch_threads
 from nistbench.estimation.features import MODALITIES
-from nistbench.estimation.filter import OnlineFilter, forward_filter
-from nistbench.estimation.pred import FrameInputs, action_indices, backbone_fingerprint, counted_filter, \
-    frame_action
+from nistbench.estimation.filter import forward_filter
+from nistbench.estimation.pred import BayesTracker, action_indices, backbone_fingerprint, counted_filter
 from nistbench.estimation.state import _Encoded, modality_inputs
 
 _BLOCKED = -1e4  # logit of a transition held at zero (finite: no NaN gradients)
@@ -229,23 +227,9 @@ class HistogramFilter(Estimator):
         actions = action_indices(ordered, self.actions_)
         return forward_filter(self.log_prior_, self.log_transition_, self._loglik(self._standardized(x)), actions)
 
+    def frame_log_likelihood(self, x: dict[str, np.ndarray], action: int) -> np.ndarray:
+        return self._loglik(self._standardized({m: (v if m != "visual" else [v]) for m, v in x.items()}))[0]
+
     def online(self) -> Tracker:
         self._check_fitted()
-        return _FilterTracker(self)
-
-
-class _FilterTracker(Tracker):
-    def __init__(self, est: HistogramFilter) -> None:
-        self.est = est
-        self.inputs = FrameInputs(est.modalities, contact_force_n=est.contact_force_n, window=est.window,
-                                  backbone=est.backbone, fingerprint=est.fingerprint_, image_dim=est.image_dim_)
-        self.filter = OnlineFilter(est.log_prior_, est.log_transition_)
-
-    def reset(self) -> None:
-        self.inputs.reset()
-        self.filter.reset()
-
-    def step(self, frame: Mapping) -> np.ndarray:
-        a = frame_action(frame, self.est.actions_)
-        x = {m: (v if m != "visual" else [v]) for m, v in self.inputs(frame).items()}
-        return self.filter.step(self.est._loglik(self.est._standardized(x))[0], a)
+        return BayesTracker(self)

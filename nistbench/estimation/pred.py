@@ -172,9 +172,12 @@ class Pred(Estimator):
         return forward_filter(self.log_prior_, self.log_transition_,
                               self.observation_.log_likelihood(self._logits(x), actions), actions)
 
+    def frame_log_likelihood(self, x: dict[str, np.ndarray], action: int) -> np.ndarray:
+        return self.observation_.log_likelihood(self._logits(x), np.array([action]))[0]
+
     def online(self) -> Tracker:
         self._check_fitted()
-        return _PredTracker(self)
+        return BayesTracker(self)
 
 
 @register
@@ -216,8 +219,11 @@ class FrameInputs:
         return x
 
 
-class _PredTracker(Tracker):
-    def __init__(self, est: Pred) -> None:
+class BayesTracker(Tracker):
+    """The online form of a filtering method (Pred, Filter): each frame's features, the method's
+    ``frame_log_likelihood(inputs, action)`` (S,), then one step of the Bayes filter."""
+
+    def __init__(self, est) -> None:
         self.est = est
         self.inputs = FrameInputs(est.modalities, contact_force_n=est.contact_force_n, window=est.window,
                                   backbone=est.backbone, fingerprint=est.fingerprint_, image_dim=est.image_dim_)
@@ -229,5 +235,4 @@ class _PredTracker(Tracker):
 
     def step(self, frame: Mapping) -> np.ndarray:
         a = frame_action(frame, self.est.actions_)
-        loglik = self.est.observation_.log_likelihood(self.est._logits(self.inputs(frame)), np.array([a]))[0]
-        return self.filter.step(loglik, a)
+        return self.filter.step(self.est.frame_log_likelihood(self.inputs(frame), a), a)
