@@ -35,10 +35,10 @@ def _wait(pred, timeout=30.0):
         time.sleep(0.005)
 
 
-def _timeline_end(viewer, run_id):
+def _timeline_end(viewer, recording_id):
     state = viewer.client.get_state()
     for r in state.recordings:
-        if str(r.store_id).endswith(run_id):
+        if str(r.store_id).endswith(f":{recording_id}"):
             return next((t.end for t in r.timelines if t.name == "frame"), None)
     return None
 
@@ -67,7 +67,7 @@ def main() -> None:
                 lab.open_run(0)
                 opens.append(time.perf_counter() - t0)
                 n = lab.session.n_frames
-                _wait(lambda: _timeline_end(viewer, run_id) == n - 1)
+                _wait(lambda: _timeline_end(viewer, lab.recording_id) == n - 1)
                 ready.append(time.perf_counter() - t0)
                 for k, frame in enumerate(range(10, min(n, 200), 20)):
                     viewer.set_frame(frame)

@@ -75,7 +75,8 @@ def test_kfold_writes_tidy_results_tables_and_plots_and_scores_equal_scikit_lear
     for m in METHODS:
         accs = tidy[(tidy.method == m) & (tidy.metric == "accuracy")]["value"]
         assert summary.loc[m, "accuracy_mean"] == pytest.approx(accs.mean())
-        assert summary.loc[m, "accuracy_ci_low"] <= summary.loc[m, "accuracy_ci_high"]
+        assert summary.loc[m, "accuracy_ci_low"] <= summary.loc[m, "accuracy_pooled"] \
+            <= summary.loc[m, "accuracy_ci_high"]
 
 
 def test_loto_runs_one_cell_per_task_and_fold_and_both_protocols_are_plotted_together(bench):
@@ -87,6 +88,20 @@ def test_loto_runs_one_cell_per_task_and_fold_and_both_protocols_are_plotted_tog
     assert set(tidy.task.dropna()) == set(ds.manifest.task)  # 4 held-out tasks x 3 folds
     assert len(list((out / "cells").glob("Pred-MF__*.json.gz"))) == 12
     assert (out.parent / "summary.png").exists() and kfold.parent == out.parent
+
+
+def test_a_changed_split_recomputes_its_cells(bench, tmp_path):
+    ds, root = bench
+    out = evaluate(_config(bench, "kfold", methods=("Manual",)), out=tmp_path / "r")
+    folds = sp.read(root / "labels" / "splits" / ds.name / "kfold.json")["folds"]
+    swapped = [{**f, "val": f["train"], "train": f["val"]} for f in folds]
+    other = tmp_path / "swapped.json"
+    sp.write(other, ds.name, "kfold", swapped, seed=0)
+    before = read_cell(out / "cells" / "Manual__fold00.json.gz")["key"]
+    messages = []
+    evaluate(_config(bench, "kfold", methods=("Manual",), splits=str(other)), out=out, log=messages.append)
+    assert not messages  # nothing kept: every fold changed
+    assert read_cell(out / "cells" / "Manual__fold00.json.gz")["key"] != before
 
 
 def test_rerun_skips_finished_cells_unless_asked(bench):

@@ -41,7 +41,7 @@ def test_remove_boundary_undo_redo(tmp_path, domain):
     assert s.undo() and list(s.boundaries()) == [5]
     assert s.redo() and list(s.boundaries()) == [5, 10]
     assert s.next_boundary(5) == 10 and s.previous_boundary(10) == 5 and s.next_boundary(10) is None
-    s.set_state(0, "FREE")  # no change
+    assert not s.set_state(0, "FREE")  # no change
     s.set_state(12, "ALIGNED")
     assert not s.redo()  # a new edit clears the redo stack
     assert read(tmp_path / "run-1.yaml").states_at(T)[12] == "ALIGNED"  # saved after every change

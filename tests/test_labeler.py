@@ -76,11 +76,19 @@ def test_prelabels_from_truth_and_a_model_and_the_uncertainty_jump(estimation_sp
     labeler = Labeler(ds, LabelSet(tmp_path / "bob"), domain, viewer, run_ids=ds.run_ids, prelabel=str(model),
                       say=said.append)
     labeler.open_run(1)
+    labeler.open_run(1)  # a second visit: a fresh recording, the cursor read from it
+    assert labeler.recording_id.endswith(".2")
     assert labeler.pre.beliefs is not None and labeler.session.boundaries().size > 0  # starts from the model's
-    labeler.handle("c")
     low = np.flatnonzero(labeler.pre.beliefs.max(axis=1) < 0.6)
-    if len(low):
-        assert labeler.cursor() == low[0] or labeler.viewer.cursor_frame(labeler.offsets) == low[0]
+    start = int(low[0]) - 1 if len(low) and low[0] > 0 else 0
+    _move(viewer, labeler, start)
+    labeler.handle("c")
+    after = low[low > start]
+    if len(after):
+        _move(viewer, labeler, int(after[0]))  # already there: the jump moved the cursor
+        assert f"frame {after[0]}: pre-label" in said[-1]
+    else:
+        assert said[-1] == f"no uncertain frame after {start}"
     truth = Labeler(ds, LabelSet(tmp_path / "carol"), domain, viewer, run_ids=ds.run_ids, prelabel="truth",
                     say=said.append)
     truth.open_run(2)

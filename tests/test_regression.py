@@ -50,3 +50,16 @@ def test_a_moved_number_fails_and_says_old_and_new(tmp_path, monkeypatch):
     monkeypatch.setattr(regression, "_benchmark", lambda work, jobs, progress, log: out)
     r = regression.run_regression(tmp_path / "res", expected_path=expected)
     assert r.failed == [f"Pred accuracy: expected 0.85, measured 0.8 (tolerance {TOLERANCE['accuracy']})"]
+
+
+def test_no_expected_file_is_an_error_not_a_pass(tmp_path, monkeypatch):
+    from nistbench.bench import regression
+    from nistbench.errors import NistbenchError
+
+    monkeypatch.setattr(regression, "_benchmark", lambda work, jobs, progress, log: tmp_path)
+    import pandas as pd
+
+    pd.DataFrame([{"method": "Pred", "accuracy_mean": 0.8, "mean_f1_mean": 0.7}]).to_csv(tmp_path / "summary.csv",
+                                                                                        index=False)
+    with pytest.raises(NistbenchError, match="no expected numbers"):
+        regression.run_regression(tmp_path, expected_path=tmp_path / "missing.json")

@@ -109,11 +109,28 @@ def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
                 "labels_digest": hashlib.sha256(pd.util.hash_pandas_object(
                     table[["run_id", "frame", "label"]].astype(str), index=False).values.tobytes()).hexdigest()[:16],
                 "parameters": {m: _parameters(m, config) for m in config.methods}}
-    base = {k: v for k, v in resolved.items() if k not in ("methods", "nistbench", "parameters", "params")}
+    base = {k: v for k, v in resolved.items() if k not in ("methods", "nistbench", "parameters", "params", "dataset",
+                                                          "labels_root", "splits", "splits_file")}
+    base["code"] = _code_digest()  # a changed estimator or harness recomputes its cells
     keys = {m: hashlib.sha256(json.dumps({**base, "method": m, "parameters": resolved["parameters"][m]},
                                          sort_keys=True, default=str).encode()).hexdigest()[:16]
             for m in config.methods}
     return Prepared(config, table, split["folds"], keys, {**resolved, "keys": keys, "folds": split["folds"]})
+
+
+def _code_digest() -> str:
+    """A hash of the source of everything a cell's result depends on (estimators, features, the harness)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted([*(root / "estimation").rglob("*.py"), root / "bench" / "evaluate.py", root / "domain.py",
+                        *(root / "domains").glob("*.yaml"), *(root / "estimation" / "weights").glob("*.pt")]):
+        h.update(path.name.encode() + path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cell_key(prep: Prepared, method: str, fold: dict) -> str:
+    """The key of one cell: its method's configuration and the fold's run ids."""
+    return hashlib.sha256((prep.keys[method] + json.dumps(fold, sort_keys=True)).encode()).hexdigest()[:16]
 
 
 def _parameters(method: str, config: EvalConfig) -> dict:
@@ -181,15 +198,25 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig) -
         beliefs = est.predict_proba(run)
         y = np.array([domain.state_index(s) for s in run["label"]])
         runs[str(run_id)] = {"true": y.tolist(), "pred": np.argmax(beliefs, axis=1).tolist(),
-                             "p_true": np.round(beliefs[np.arange(len(y)), y], 8).tolist(),
+                             "log_p_true": np.round(np.log(np.maximum(beliefs[np.arange(len(y)), y], 1e-300)),
+                                                    6).tolist(),
                              "t_s": np.round(run["t_s"].to_numpy(float), 4).tolist(),
                              "task": str(run["task"].iloc[0])}
     return {"method": method, "fold": fold["fold"], "task": fold.get("task"), "fit_s": round(fit_s, 3),
             "predict_s": round(time.perf_counter() - t0, 3), "runs": runs}
 
 
-def _worker_fold(methods: list[str], fold: dict, config: EvalConfig) -> list[dict]:
-    return [run_cell(_TABLE, m, fold, config) for m in methods]
+def _run_fold(table: pd.DataFrame, methods: list[str], fold: dict, config: EvalConfig, keys: dict[str, str],
+              cells_dir: str) -> int:
+    """A fold's methods one after the other; each cell is written as soon as it is done, so a failure later in
+    the fold keeps the cells before it."""
+    for m in methods:
+        write_cell(Path(cells_dir) / f"{cell_name(m, fold)}.json.gz", {"key": keys[m], **run_cell(table, m, fold, config)})
+    return len(methods)
+
+
+def _worker_fold(methods: list[str], fold: dict, config: EvalConfig, keys: dict[str, str], cells_dir: str) -> int:
+    return _run_fold(_TABLE, methods, fold, config, keys, cells_dir)
 
 
 def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
@@ -214,7 +241,7 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
         methods = []
         for method in config.methods:
             path = cells_dir / f"{cell_name(method, fold)}.json.gz"
-            if not rerun and path.exists() and _cell_key(path) == prep.keys[method]:
+            if not rerun and path.exists() and _cell_key(path) == cell_key(prep, method, fold):
                 kept += 1
             else:
                 methods.append(method)
@@ -223,11 +250,8 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
     if log and kept:
         log(f"{kept} finished cell(s) kept (--rerun to redo them)")
 
-    def save(results: list[dict]) -> None:
-        for result in results:
-            fold = next(f for f in prep.folds if f["fold"] == result["fold"] and f.get("task") == result["task"])
-            write_cell(cells_dir / f"{cell_name(result['method'], fold)}.json.gz",
-                       {"key": prep.keys[result["method"]], **result})
+    def keys(fold: dict) -> dict[str, str]:
+        return {m: cell_key(prep, m, fold) for m in config.methods}
 
     label = f"benchmark folds ({sum(len(m) for m, _ in todo)} cells)"
     if todo and jobs > 1:
@@ -239,17 +263,18 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
             ctx = multiprocessing.get_context("spawn")
             with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
                                         initargs=(table_path,)) as pool:
-                futures = [pool.submit(_worker_fold, m, f, config) for m, f in todo]
+                futures = [pool.submit(_worker_fold, m, f, config, keys(f), str(cells_dir)) for m, f in todo]
                 try:
                     for fut in track(cf.as_completed(futures), label, total=len(futures), enabled=progress):
-                        save(fut.result())
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
+                        fut.result()
+                except BaseException:  # a failed cell or Ctrl-C: the cells already written stay
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    for process in list((getattr(pool, "_processes", None) or {}).values()):
+                        process.terminate()
                     raise
     else:
         for methods, fold in track(todo, label, total=len(todo), enabled=progress):
-            save([run_cell(prep.table, m, fold, config) for m in methods])
+            _run_fold(prep.table, methods, fold, config, keys(fold), str(cells_dir))
     write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f)}.json.gz" for f in prep.folds
                                       for m in config.methods])
     return out

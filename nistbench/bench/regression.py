@@ -17,6 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from nistbench.atomic import write_atomic
+from nistbench.errors import NistbenchError
 
 REPO = Path(__file__).resolve().parents[2]
 EXPECTED = REPO / "benchmarks" / "expected" / "nist-sim-ci.json"
@@ -50,8 +51,7 @@ def _benchmark(work: Path, jobs: int, progress: bool, log) -> Path:
     record_dataset(data, ci_definition(), jobs=jobs, progress=progress)
     ds = Dataset.open(data)
     labels = work / "nist-sim-ci-labels"
-    if not (labels / "nist-sim-ci" / "truth").exists():
-        from_truth(ds, labels / "nist-sim-ci" / "truth")
+    from_truth(ds, labels / "nist-sim-ci" / "truth", overwrite=True)  # unchanged files are left as they are
     config = EvalConfig(dataset=str(data), protocol="kfold", labels="truth", labels_root=str(labels),
                         splits=str(SPLITS / "kfold.json"))
     return evaluate(config, out=work / "nist-sim-ci-results" / "kfold", jobs=jobs, progress=progress, log=log)
@@ -62,7 +62,10 @@ def run_regression(work: str | Path = "data", *, jobs: int = 2, refresh: bool = 
     out = _benchmark(Path(work), jobs, progress, log)
     summary = pd.read_csv(out / "summary.csv").set_index("method")
     measured = {m: {k: round(float(summary.loc[m, f"{k}_mean"]), 4) for k in TOLERANCE} for m in summary.index}
-    if refresh or not expected_path.exists():
+    if not refresh and not expected_path.exists():
+        raise NistbenchError(f"no expected numbers at {expected_path}; write them on purpose with "
+                             f"`nistbench regression --refresh`")
+    if refresh:
         write_atomic(expected_path, json.dumps({
             "dataset": "nist-sim-ci", "protocol": "kfold", "tolerance": TOLERANCE,
             "command": "nistbench regression --refresh", "methods": measured}, indent=1) + "\n")
@@ -76,7 +79,7 @@ def run_regression(work: str | Path = "data", *, jobs: int = 2, refresh: bool = 
         for k in TOLERANCE:
             old = expected["methods"].get(m, {}).get(k)
             new = measured.get(m, {}).get(k)
-            ok = old is not None and new is not None and abs(new - old) <= tol[k]
+            ok = old is not None and new is not None and abs(new - old) <= tol[k] + 1e-9
             rows.append({"method": m, "metric": k, "expected": old, "measured": new,
                          "delta": None if old is None or new is None else round(new - old, 4), "ok": ok})
             if not ok:

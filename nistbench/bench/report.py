@@ -3,8 +3,8 @@
 Per cell (method x fold), over the fold's test frames: ``accuracy``, ``mean_f1`` (``frame_scores``), per-state
 F1, the mean transition-detection latency of the entries detected (``latency_s``) and the share missed
 (``missed``), and the mean NLL of the true state (``nll``). Across folds: mean and std. Pooled over the test
-frames of every fold: accuracy and mean F1, with a bootstrap 95% interval (the test runs of every fold
-resampled with replacement; a run tested in several folds counts once per fold). Written beside the cells:
+frames of every fold: accuracy and mean F1, with a bootstrap 95% interval (the test runs resampled with
+replacement; a drawn run brings its frames from every fold that tested it). Written beside the cells:
 
 * ``results.csv`` / ``results.json``: tidy, one row per method x fold x metric;
 * ``summary.md`` / ``summary.csv``: method x metrics (mean ± std, interval);
@@ -44,11 +44,11 @@ def cell_scores(cell: dict, states: list[str]) -> dict:
     lat = [x for r in cell["runs"].values()
            for x in transition_latencies(names[r["true"]], names[r["pred"]], r["t_s"])]
     hits = [x.delay_s for x in lat if not x.missed]
-    p_true = np.concatenate([r["p_true"] for r in cell["runs"].values()])
+    log_p = np.concatenate([r["log_p_true"] for r in cell["runs"].values()])
     return {"accuracy": fs["accuracy"], "mean_f1": fs["mean_f1"],
             "latency_s": float(np.mean(hits)) if hits else float("nan"),
             "missed": float(np.mean([x.missed for x in lat])) if lat else float("nan"),
-            "nll": float(-np.mean(np.log(np.maximum(p_true, 1e-12)))), "fit_s": cell["fit_s"],
+            "nll": float(-np.mean(np.maximum(log_p, np.log(1e-12)))), "fit_s": cell["fit_s"],
             "per_state_f1": {s: v["f1"] for s, v in fs["per_state"].items()},
             "confusion": _confusion(y_true, y_pred, len(states))}
 
@@ -68,8 +68,13 @@ def _scores_from_confusion(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bootstrap(cells: list[dict], n_states: int, *, n_boot: int = 1000, seed: int = 0) -> dict:
-    """95% percentile intervals of pooled accuracy and mean F1, resampling (fold, run) test units."""
-    units = np.array([_confusion(r["true"], r["pred"], n_states) for c in cells for r in c["runs"].values()])
+    """95% percentile intervals of pooled accuracy and mean F1, resampling test runs: a drawn run brings its
+    frames from every fold that tested it (loto tests each run in 3 folds)."""
+    by_run: dict[str, np.ndarray] = {}
+    for c in cells:
+        for run_id, r in c["runs"].items():
+            by_run[run_id] = by_run.get(run_id, 0) + _confusion(r["true"], r["pred"], n_states)
+    units = np.array(list(by_run.values()))
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(units), size=(n_boot, len(units)))
     totals = np.stack([units[i].sum(axis=0) for i in idx])

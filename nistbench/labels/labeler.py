@@ -79,7 +79,9 @@ class Labeler:
                                          frame_t_ns=table["t_ns"].to_numpy(np.int64), domain=self.domain,
                                          annotator=self.labelset.annotator, prelabel=pre.states)
         self.pre, self.version = pre, 0
-        self.rec = self.viewer.recording(run_id)
+        self.visits = getattr(self, "visits", 0) + 1
+        self.recording_id = f"{run_id}.{self.visits}"  # a fresh store each visit: no earlier lane versions in it
+        self.rec = self.viewer.recording(self.recording_id)
         stream_run(self.rec, run, table, self.domain, prelabel_states=pre.states, beliefs=pre.beliefs)
         send_labels(self.rec, self.session.states, self.offsets, 0, self.domain, prelabel=pre.states is not None)
         self.viewer.set_frame(0)
@@ -106,9 +108,9 @@ class Labeler:
 
     # --- keys -------------------------------------------------------------------------------------------------
 
-    def cursor(self) -> int:
-        frame = self.viewer.cursor_frame(self.offsets)
-        return 0 if frame is None else frame
+    def cursor(self) -> int | None:
+        """The frame under the viewer's cursor on this run, or None if it is not on one of its timelines."""
+        return self.viewer.cursor_frame(self.offsets, self.recording_id)
 
     def handle(self, key: str) -> bool:
         """Act on one key; False to quit."""
@@ -121,6 +123,9 @@ class Labeler:
         if key in ("\n", "\r", " "):
             return True
         frame = self.cursor()
+        if frame is None:
+            self.say("the viewer's time cursor is not on this run's frame or time timeline; click in its time panel")
+            return True
         changed = False
         if key in self.keys:
             changed = s.set_state(frame, self.keys[key])
@@ -209,10 +214,10 @@ def label(dataset_path: str | Path, *, annotator: str, root: str | Path = "label
     labelset = LabelSet(Path(root) / ds.name / annotator)
     domain = load_domain()
     viewer = Viewer.connect(connect) if connect else Viewer.spawn(headless=headless)
-    labeler = Labeler(ds, labelset, domain, viewer, run_ids=ds.run_ids, prelabel=prelabel, say=say)
-    first = ds.run_ids.index(run) if run else next(
-        (i for i, r in enumerate(ds.run_ids) if not labelset.path(r).exists()), 0)
     try:
+        labeler = Labeler(ds, labelset, domain, viewer, run_ids=ds.run_ids, prelabel=prelabel, say=say)
+        first = ds.run_ids.index(run) if run else next(
+            (i for i, r in enumerate(ds.run_ids) if not labelset.path(r).exists()), 0)
         labeler.open_run(first)
         labeler.run(keys if keys is not None else terminal_keys())
     finally:

@@ -62,8 +62,14 @@ class Viewer:
         port = port or free_port()
         cmd = [exe, "--bind", "127.0.0.1", "--port", str(port), "--hide-welcome-screen"] + \
             (["--headless"] if headless else [])
-        log = Path(__import__("tempfile").mkstemp(prefix="nistbench-viewer-", suffix=".log")[1])
-        process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=open(log, "w"))
+        import os
+        import tempfile
+
+        fd, name = tempfile.mkstemp(prefix="nistbench-viewer-", suffix=".log")
+        log = Path(name)
+        with os.fdopen(fd, "w") as err:  # the child keeps its own copy of the descriptor
+            # its own session: close() ends the whole group (the venv's `rerun` is a wrapper around the binary)
+            process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         deadline = time.monotonic() + timeout_s
         while True:
@@ -78,7 +84,7 @@ class Viewer:
                 return viewer
             except Exception:  # noqa: BLE001 - not listening yet
                 if time.monotonic() > deadline:
-                    process.kill()
+                    _end(process)
                     raise ViewerUnavailable(f"the Rerun viewer did not answer on {url} within {timeout_s:.0f} s; "
                                             f"its log: {log}") from None
                 time.sleep(0.2)
@@ -105,7 +111,8 @@ class Viewer:
     def cursor_frame(self, frame_offsets_ns: np.ndarray, recording_id: str | None = None) -> int | None:
         """The frame under the time cursor, snapped to the nearest frame; None before the run is shown."""
         state = self.client.get_state()
-        recs = [r for r in state.recordings if recording_id is None or str(r.store_id).endswith(recording_id)]
+        recs = [r for r in state.recordings
+                if recording_id is None or str(r.store_id).endswith(f":{recording_id}")]
         rec = next((r for r in recs if r.store_id == state.active_recording), recs[0] if recs else None)
         if rec is None or rec.current_time is None:
             return None
@@ -123,12 +130,25 @@ class Viewer:
         return Path(path)
 
     def close(self) -> None:
-        if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(5)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
+        if self.process is not None:
+            _end(self.process)
+
+
+def _end(process: subprocess.Popen) -> None:
+    """Terminate a spawned viewer and everything it started (its process group), then reap it."""
+    import os
+    import signal
+
+    for sig, wait in ((signal.SIGTERM, 5), (signal.SIGKILL, 5)):
+        try:
+            os.killpg(process.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            process.wait(wait)
+            break
+        except subprocess.TimeoutExpired:
+            continue
 
 
 # --- streaming a run ---------------------------------------------------------------------------------------------
