@@ -74,3 +74,14 @@ def test_prelabels_and_refusals(tmp_path, domain):
     with pytest.raises(LabelError, match="not valid YAML at line"):
         _session(tmp_path, domain)
     assert "[[" in (tmp_path / "run-1.yaml").read_text()  # a corrupt file is kept, not overwritten
+
+
+def test_a_file_that_does_not_cover_the_run_is_refused_and_kept(tmp_path, domain):
+    s = _session(tmp_path, domain)
+    s.set_state(5, "ONSURFACE")
+    longer = np.concatenate([T, T[-1] + np.arange(1, 6) * 100_000_000])  # the run was recorded again, longer
+    text = (tmp_path / "run-1.yaml").read_text()
+    with pytest.raises(LabelError, match="not every frame"):
+        LabelSession.open(tmp_path / "run-1.yaml", run_id="run-1", frame_t_ns=longer, domain=domain,
+                          annotator="alice")
+    assert (tmp_path / "run-1.yaml").read_text() == text

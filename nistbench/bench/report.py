@@ -8,7 +8,8 @@ replacement; a drawn run brings its frames from every fold that tested it). Writ
 
 * ``results.csv`` / ``results.json``: tidy, one row per method x fold x metric;
 * ``summary.md`` / ``summary.csv``: method x metrics (mean ± std, interval);
-* ``per_state_f1.csv`` / ``.md``: method x state, mean over folds;
+* ``per_state_f1.csv`` / ``.md``: method x state, mean over folds; ``per_state.csv``: precision, recall, F1 and
+  support per method x fold x state;
 * ``confusion/<method>.csv`` and ``.png``: summed over folds (rows: true states);
 * ``scores.png``: accuracy and mean F1 per method with std error bars; ``../summary.png`` puts the protocols of
   the dataset side by side (offline and generalization) once both exist.
@@ -50,6 +51,7 @@ def cell_scores(cell: dict, states: list[str]) -> dict:
             "missed": float(np.mean([x.missed for x in lat])) if lat else float("nan"),
             "nll": float(-np.mean(np.maximum(log_p, np.log(1e-12)))), "fit_s": cell["fit_s"],
             "per_state_f1": {s: v["f1"] for s, v in fs["per_state"].items()},
+            "per_state": fs["per_state"],
             "confusion": _confusion(y_true, y_pred, len(states))}
 
 
@@ -88,7 +90,7 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
     states = load_domain().state_names
     cells = read_cells([p for p in cell_paths if p.exists()])
     methods = [m for m in resolved["methods"] if any(c["method"] == m for c in cells)]
-    rows, per_state, confusion, summary = [], {}, {}, []
+    rows, per_state, confusion, summary, state_rows = [], {}, {}, [], []
     for m in methods:
         mc = [c for c in cells if c["method"] == m]
         scored = [cell_scores(c, states) for c in mc]
@@ -97,6 +99,9 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
                 rows.append({"method": m, "fold": c["fold"], "task": c["task"], "metric": metric,
                              "value": s[metric]})
         per_state[m] = pd.DataFrame([s["per_state_f1"] for s in scored]).reindex(columns=states).mean()
+        for c, sc in zip(mc, scored):
+            for state, v in sc["per_state"].items():
+                state_rows.append({"method": m, "fold": c["fold"], "task": c["task"], "state": state, **v})
         confusion[m] = sum(s["confusion"] for s in scored)
         ci = bootstrap(mc, len(states))
         entry = {"method": m, "folds": len(mc)}
@@ -118,6 +123,7 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
     ps = pd.DataFrame(per_state).T.reindex(methods)
     write_atomic(out / "per_state_f1.csv", ps.to_csv(index_label="method"))
     write_atomic(out / "per_state_f1.md", _markdown(ps.reset_index(names="method"), floatfmt=".3f"))
+    write_atomic(out / "per_state.csv", pd.DataFrame(state_rows).to_csv(index=False))  # P/R/F1/support per fold
     for m in methods:
         write_atomic(out / "confusion" / f"{m}.csv",
                      pd.DataFrame(confusion[m], index=states, columns=states).to_csv(index_label="true \\ estimate"))

@@ -43,7 +43,13 @@ def labelled_frames(dataset, labels: str | Path, *, annotator_root: Path = Path(
     if missing:
         raise EstimatorError(f"{len(missing)} run(s) of {dataset.name} have no labels in {folder}: "
                              f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
-    return frames(dataset, labels=labelset.segments(), progress=progress)
+    table = frames(dataset, labels=labelset.segments(), progress=progress)
+    uncovered = table.loc[table["label"].isna(), "run_id"].astype(str).unique().tolist()
+    if uncovered:  # e.g. labels made for another dataset whose run ids happen to match
+        raise EstimatorError(f"the labels in {folder} leave frames of {len(uncovered)} run(s) unlabelled: "
+                             f"{', '.join(uncovered[:5])}{' ...' if len(uncovered) > 5 else ''} (labels for "
+                             f"another dataset, or runs recorded again?); `nistbench labels check` shows where")
+    return table
 
 
 def split_runs(run_ids: list[str], tasks: list[str], *, val_fraction: float, seed: int) -> tuple[list, list]:

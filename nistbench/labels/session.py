@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from nistbench.domain import Domain
-from nistbench.labels.labelset import LabelError, RunLabels, read, segments_from_frames, write
+from nistbench.labels.labelset import LabelError, RunLabels, read, segments_from_frames, validate, write
 
 UNDO_DEPTH = 500
 
@@ -53,8 +53,13 @@ class LabelSession:
                 raise LabelError(f"labelled for domain {labels.domain[0]!r} v{labels.domain[1]}, not "
                                  f"{domain.name!r} v{domain.version}; label it under another annotator name",
                                  path=path)
+            problems = validate(labels, domain, frame_t=frame_t)
+            unknown = [p for p in problems if "unknown state" in p or "not every frame" in p or "gap" in p
+                       or "overlap" in p or "ends before" in p]
+            if unknown:  # refused and kept as it is: the person fixes it, or labels under another name
+                raise LabelError(f"{unknown[0]}" + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""),
+                                 path=path)
             states = labels.states_at(frame_t)
-            states = np.where(states == None, domain.initial[0], states)  # noqa: E711 - frames the file missed
         elif prelabel is not None:
             states = np.asarray(prelabel, dtype=object)
         else:
