@@ -84,6 +84,7 @@ class Context:
 
     depth_m: float  # the task's nominal insertion depth
     contact_z: float | None = None
+    approach_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(2))  # Prepare's x-y goal (a reset's)
 
 
 class Primitive:
@@ -123,7 +124,7 @@ class Prepare(Primitive):
     def __init__(self, config, context):
         super().__init__(config, context)
         self.limit_s = config.prepare_limit_s
-        self.goal = np.array([0.0, 0.0, config.approach_height_m])
+        self.goal = np.array([*context.approach_offset_m, config.approach_height_m])
 
     def start(self, obs):
         super().start(obs)
