@@ -113,3 +113,48 @@ def test_expand_segments_leaves_uncovered_times_empty():
 def test_expand_empty_segments():
     empty = pd.DataFrame({"start_ns": [], "end_ns": [], "state": []})
     assert expand_segments(empty, np.array([1, 2])).tolist() == [None, None]
+
+
+def test_frame_builder_online_gives_the_recorded_runs_frames_table(tmp_path):
+    """A closed loop builds its estimator's rows online; they must be the rows the frames table gives later."""
+    import numpy as np
+
+    from nistbench.dataset.frames import SIGNALS, FrameBuilder, run_frames
+    from nistbench.recording import read_run
+    from nistbench.sim.dataset import DatasetDefinition, quick
+    from nistbench.sim.run import simulate_run
+
+    d = quick(DatasetDefinition())
+    path = tmp_path / "usb-000.mcap"
+    simulate_run(path, run_id="usb-000", task="usb", seed=3, config=d.sim)
+    run = read_run(path)
+    expected = run_frames(run)
+    events = []  # (t_ns, order, kind, payload): samples and primitives before the frame at the same time
+    for stream, cols in SIGNALS.items():
+        df = run.streams[stream]
+        for row in df[["t_ns", *cols]].itertuples(index=False):
+            events.append((row[0], 0, stream, dict(zip(cols, row[1:]))))
+    for row in run.primitive.itertuples(index=False):
+        events.append((row.t_ns, 0, "primitive", (row.name, row.index)))
+    for t, stamp in zip(run.images["t_ns"], run.images["stamp_ns"]):
+        events.append((t, 1, "frame", stamp))
+    builder = FrameBuilder(run_id="usb-000", task=run.info.task, start_ns=run.start_ns)
+    rows = []
+    for t, _, kind, payload in sorted(events, key=lambda e: (e[0], e[1])):
+        if kind == "frame":
+            rows.append(builder.frame(t, payload))
+        elif kind == "primitive":
+            builder.primitive(*payload)
+        else:
+            builder.sample(kind, payload)
+    assert len(rows) == len(expected)
+    for col in expected.columns:
+        if col.startswith("truth"):
+            continue
+        got = [r[col] for r in rows]
+        want = expected[col].tolist()
+        if expected[col].dtype.kind == "f":
+            np.testing.assert_allclose(np.array(got, float), np.array(want, float), rtol=1e-12, atol=1e-15,
+                                       err_msg=col)
+        else:
+            assert got == want, col

@@ -194,3 +194,53 @@ def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] 
     if cache:
         write_parquet_atomic(table, cache_path)
     return table
+
+
+class FrameBuilder:
+    """The frames table built online, one row per camera frame, from samples as they arrive: the streaming twin
+    of ``run_frames`` (a closed loop feeds its estimator these rows). Feed ``sample``/``primitive`` in time
+    order and call ``frame`` at each camera frame, after every sample at or before it; the row has the same
+    values as ``run_frames`` gives for the recorded run (``tests/test_frames.py`` checks it)."""
+
+    def __init__(self, *, run_id: str, task: str, start_ns: int) -> None:
+        self.run_id, self.task, self.start_ns = run_id, task, int(start_ns)
+        self.index = 0
+        self.action: str | None = None
+        self.primitive_index = -1
+        names = {stream: list(cols) + [n for n, (src, _) in DERIVED.items() if src == stream]
+                 for stream, cols in SIGNALS.items()}
+        self.names = names
+        self.pending: dict[str, list[np.ndarray]] = {s: [] for s in SIGNALS}
+        self.last: dict[str, np.ndarray] = {s: np.full(len(n), np.nan) for s, n in names.items()}
+
+    def sample(self, stream: str, values: Mapping[str, float]) -> None:
+        """One sample of ``pose``, ``twist`` or ``wrench`` (its signal columns, e.g. ``fx_n``)."""
+        row = pd.DataFrame({c: [float(values[c])] for c in SIGNALS[stream]})
+        derived = [DERIVED[n][1](row)[0] for n, (src, _) in DERIVED.items() if src == stream]
+        self.pending[stream].append(np.array([*row.iloc[0].to_numpy(float), *derived]))
+
+    def primitive(self, name: str, index: int) -> None:
+        self.action, self.primitive_index = name, int(index)
+
+    def frame(self, t_ns: int, stamp_ns: int | None = None) -> dict:
+        out: dict[str, object] = {"run_id": self.run_id, "task": self.task, "frame": self.index, "t_ns": int(t_ns),
+                                  "stamp_ns": int(t_ns if stamp_ns is None else stamp_ns),
+                                  "t_s": (int(t_ns) - self.start_ns) / 1e9, "action": self.action,
+                                  "primitive_index": self.primitive_index}
+        counts = []
+        for stream, names in self.names.items():
+            samples = self.pending[stream]
+            counts.append(len(samples))
+            if samples:
+                values = np.array(samples)
+                self.last[stream] = values[-1]
+                mean, lo, hi = values.mean(axis=0), values.min(axis=0), values.max(axis=0)
+            else:  # no sample in the interval: the last value is held
+                mean = lo = hi = self.last[stream]
+            for j, name in enumerate(names):
+                out[name] = self.last[stream][j]
+                out[f"{name}_mean"], out[f"{name}_min"], out[f"{name}_max"] = mean[j], lo[j], hi[j]
+            self.pending[stream] = []
+        out["n_samples"] = int(min(counts))
+        self.index += 1
+        return out
