@@ -67,3 +67,9 @@ def test_alignment_is_ignored_outside_search_and_make_contact(machine, domain):
     machine.step(_obs(0.0))  # Prepare
     machine.observe(0.05, _belief(domain, "ALIGNED"))
     assert machine.pending is None and machine.active.name == "Prepare"
+
+
+def test_fallen_during_prepare_does_not_reset_again(machine, domain):
+    machine.step(_obs(0.0))
+    machine.observe(0.05, _belief(domain, "FALLEN"))
+    assert machine.pending is None and machine.resets == 0

@@ -9,7 +9,8 @@ switches that need to know the symbolic state follow the estimator's belief, rea
 * an estimate of ALIGNED during MakeContact or Search switches to Insert (the search's own drop threshold is
   not used);
 * an estimate of FULLYINSERTED stops the trial with success;
-* an estimate of FALLEN resets: back to Prepare, approaching a start perturbed by up to ``reset_offset_m`` in x-y;
+* an estimate of FALLEN resets: back to Prepare, approaching a start perturbed by up to ``reset_offset_m`` in x-y
+  (FALLEN is not acted on during Prepare itself: lifting a part off the board's edge takes a few frames);
 * an estimate of SEARCHING or ONSURFACE during Insert (the part was not in the hole) goes back to Search;
 * the trial fails once it runs past ``time_limit_s``.
 
@@ -62,7 +63,7 @@ class EstimatedPolicy:
         name = self.active.name
         if state == "FULLYINSERTED" and name in ("Insert", "Search", "MakeContact"):
             self._finish(t_s, "success", f"estimate {state}")
-        elif state == "FALLEN":
+        elif state == "FALLEN" and name != "Prepare":  # during Prepare's lift the part may still read fallen
             self.resets += 1
             self.pending = ("Prepare", f"estimate {state}")
         elif state == "ALIGNED" and name in ("MakeContact", "Search"):

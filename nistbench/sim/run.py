@@ -79,10 +79,16 @@ def failure_reason(states: list[str], endings: list[tuple[str, str]], gripped: b
 
 def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                  config: SimConfig = SimConfig(), domain: Domain | None = None, render: bool = True,
-                 overwrite: bool = False, setup: RunSetup | None = None) -> RunResult:
+                 overwrite: bool = False, setup: RunSetup | None = None, controller=None,
+                 on_frame=None, on_sample=None) -> RunResult:
     """Simulate one run; write it to ``path`` (``.mcap``) unless ``path`` is None (physics and truth only).
     ``render=False`` leaves out the camera stream (benchmarks). ``setup`` replaces the randomization drawn from
-    the seed (the noise streams still come from the seed)."""
+    the seed (the noise streams still come from the seed).
+
+    The closed loop (``nistbench.online``) passes a ``controller`` in place of the open-loop policy (the same
+    ``step(obs)`` and ``done``), ``on_sample(stream, t_ns, values)`` for each recorded pose/twist/wrench sample
+    and primitive start, and ``on_frame(t_ns, image, truth_state)`` at each camera frame, after that frame's
+    samples: what a robot's estimator would see, in the order it would see it."""
     wall0 = time.perf_counter()
     domain = domain or load_domain()
     spec = get_task(task)
@@ -90,7 +96,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
     setup = setup or draw_setup(config, setup_rng)
     plant = plant_for(spec, config.image_px)
     plant.reset(hole=setup.hole, friction=setup.friction, start=setup.start)
-    policy = OpenLoopPolicy(setup.policy, depth_m=spec.depth)
+    policy = controller if controller is not None else OpenLoopPolicy(setup.policy, depth_m=spec.depth)
     tracker = TruthTracker(spec, domain, config.truth)
     r = config.randomization
 
@@ -119,7 +125,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
     states: list[str] = []
     primitive_name: str | None = None
     tare = np.zeros(6)
-    over_grip_s, done_at, k = 0.0, None, 0
+    over_grip_s, done_at, k, primitive_count = 0.0, None, 0, 0
     try:
         for k in range(n_ctrl + 1):
             t = k / config.control_rate_hz
@@ -134,21 +140,34 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
             cmd, started = policy.step(obs)
             if started is not None:
                 primitive_name = started.name
+                primitive_count += 1
                 if recorder is not None:
                     recorder.primitive(t_ns, started.name, started.params())
+                if on_sample is not None:
+                    on_sample("primitive", t_ns, {"name": started.name, "index": primitive_count - 1})
             if k % ctrl_per_signal == 0:
                 if recorder is not None:
                     recorder.pose(t_ns, pos, s.orientation)
                     recorder.twist(t_ns, vel, ang)
                     recorder.wrench(t_ns, force, torque)
+                if on_sample is not None:
+                    on_sample("pose", t_ns, dict(zip(("x_m", "y_m", "z_m"), pos)))
+                    on_sample("twist", t_ns, dict(zip(("vx_mps", "vy_mps", "vz_mps", "wx_radps", "wy_radps",
+                                                       "wz_radps"), (*vel, *ang))))
+                    on_sample("wrench", t_ns, dict(zip(("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm"),
+                                                       (*force, *torque))))
                 if (k // ctrl_per_signal) % signal_per_image == 0:
                     geometry = plant.geometry()
                     state, predicates = tracker.update(geometry, primitive_name)
                     states.append(state)
+                    wanted = render and (recorder is not None or on_frame is not None)
+                    image = _expose(plant.render(), setup, image_rng) if wanted else None
                     if recorder is not None:
-                        if render:
-                            recorder.image(t_ns, _expose(plant.render(), setup, image_rng))
+                        if image is not None:
+                            recorder.image(t_ns, image)
                         recorder.truth(t_ns, state, predicates, geometry.measures())
+                    if on_frame is not None:
+                        on_frame(t_ns, image, state)
             if policy.done:
                 done_at = t if done_at is None else done_at
                 if t - done_at >= setup.policy.hold_s:
@@ -160,7 +179,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                     plant.release()
             plant.apply(cmd)
             plant.step(physics_per_ctrl)
-        outcome, reason = failure_reason(states, policy.endings, plant.gripped)
+        outcome, reason = failure_reason(states, getattr(policy, "endings", []), plant.gripped)
         if recorder is not None:
             recorder.set_outcome(outcome, notes=reason)
             recorder.close()
@@ -170,7 +189,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
         raise
     return RunResult(run_id=run_id, task=spec.name, seed=seed, outcome=outcome, reason=reason,
                      duration_s=k / config.control_rate_hz, frames=len(states), states=states,
-                     endings=list(policy.endings), setup=setup, wall_s=time.perf_counter() - wall0,
+                     endings=list(getattr(policy, "endings", [])), setup=setup, wall_s=time.perf_counter() - wall0,
                      path=None if recorder is None else Path(path), truth_jumps=tracker.jumps)
 
 

@@ -1,0 +1,40 @@
+"""Closed-loop trials in the simulator: one per method, paired seeds, and an oracle estimator beats Manual."""
+
+from __future__ import annotations
+
+import pytest
+
+from nistbench.online.trial import run_trial
+from nistbench.sim.dataset import DatasetDefinition, quick
+
+QUICK = quick(DatasetDefinition()).sim  # 64 px, a 10 s search for the open loop
+
+
+@pytest.mark.slow
+def test_a_short_trial_per_method_with_paired_seeds(estimation_split):
+    from nistbench.estimation.base import create
+
+    _, train, val, _ = estimation_split
+    pred = create("Pred-MF", target="truth_state").fit(train, val)
+    results = {m: run_trial("usb", 9001, method=m, estimator=pred if m == "Pred-MF" else None, config=QUICK,
+                            time_limit_s=20)
+               for m in ("Manual", "Oracle", "Pred-MF")}
+    assert len({r.hole_m for r in results.values()}) == 1  # the same displaced hole for every method
+    for m in ("Oracle", "Pred-MF"):
+        r = results[m]
+        assert len(r.estimates) == len(r.truth) > 50  # one estimate per camera frame
+        assert [d.target for d in r.decisions][:2] == ["Prepare", "MakeContact"]
+        assert r.decisions[-1].target in ("success", "time-out") or r.time_s <= 20
+    oracle = results["Oracle"]
+    assert oracle.success and oracle.decisions[-1].target == "success"
+    assert oracle.decisions[-2].target == "Insert" and oracle.decisions[-2].reason == "estimate ALIGNED"
+
+
+@pytest.mark.slow
+def test_an_oracle_estimator_succeeds_more_often_than_manual():
+    """Ground truth as the estimate, on trials where the open loop's fixed search limit runs out."""
+    trials = [("dsub", 9000), ("dsub", 9004), ("dsub", 9009), ("usb", 9004), ("usb", 9008), ("usb", 9000)]
+    manual = sum(run_trial(t, s, method="Manual", config=QUICK, time_limit_s=30).success for t, s in trials)
+    oracle = sum(run_trial(t, s, method="Oracle", config=QUICK, time_limit_s=30).success for t, s in trials)
+    print(f"successes out of {len(trials)}: Manual {manual}, Oracle {oracle}")
+    assert oracle > manual
