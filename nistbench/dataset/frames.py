@@ -34,10 +34,15 @@ SIGNALS: dict[str, tuple[str, ...]] = {
     "twist": ("vx_mps", "vy_mps", "vz_mps", "wx_radps", "wy_radps", "wz_radps"),
     "wrench": ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm"),
 }
-DERIVED = {  # derived per sample, before aggregation, so their min/max are exact
-    "force_norm_n": ("wrench", lambda df: np.linalg.norm(df[["fx_n", "fy_n", "fz_n"]].to_numpy(), axis=1)),
-    "torque_norm_nm": ("wrench", lambda df: np.linalg.norm(df[["tx_nm", "ty_nm", "tz_nm"]].to_numpy(), axis=1)),
-    "lateral_speed_mps": ("twist", lambda df: np.hypot(df["vx_mps"].to_numpy(), df["vy_mps"].to_numpy())),
+def _norm(c, *names):
+    return np.linalg.norm(np.column_stack([np.asarray(c[n], dtype=float) for n in names]), axis=1)
+
+
+DERIVED = {  # derived per sample, before aggregation, so their min/max are exact; ``c`` maps columns to arrays
+    "force_norm_n": ("wrench", lambda c: _norm(c, "fx_n", "fy_n", "fz_n")),
+    "torque_norm_nm": ("wrench", lambda c: _norm(c, "tx_nm", "ty_nm", "tz_nm")),
+    "lateral_speed_mps": ("twist", lambda c: np.hypot(np.asarray(c["vx_mps"], dtype=float),
+                                                      np.asarray(c["vy_mps"], dtype=float))),
 }
 STREAMS_READ = ("pose", "twist", "wrench", "image", "primitive", "truth")
 
@@ -215,9 +220,10 @@ class FrameBuilder:
 
     def sample(self, stream: str, values: Mapping[str, float]) -> None:
         """One sample of ``pose``, ``twist`` or ``wrench`` (its signal columns, e.g. ``fx_n``)."""
-        row = pd.DataFrame({c: [float(values[c])] for c in SIGNALS[stream]})
-        derived = [DERIVED[n][1](row)[0] for n, (src, _) in DERIVED.items() if src == stream]
-        self.pending[stream].append(np.array([*row.iloc[0].to_numpy(float), *derived]))
+        raw = [float(values[c]) for c in SIGNALS[stream]]
+        columns = {c: np.array([v]) for c, v in zip(SIGNALS[stream], raw)}
+        derived = [DERIVED[n][1](columns)[0] for n, (src, _) in DERIVED.items() if src == stream]
+        self.pending[stream].append(np.array([*raw, *derived]))
 
     def primitive(self, name: str, index: int) -> None:
         self.action, self.primitive_index = name, int(index)

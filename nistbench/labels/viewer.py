@@ -157,6 +157,11 @@ def _indexes(rr, frames: np.ndarray, offsets_ns: np.ndarray):
     return [rr.TimeColumn(FRAME, sequence=frames), rr.TimeColumn(TIME, duration=offsets_ns / 1e9)]
 
 
+def state_colors(domain: Domain) -> list[tuple[int, int, int]]:
+    """The domain's state colours ("#rrggbb") as RGB tuples, in state order."""
+    return [tuple(int(s.color.lstrip("#")[i:i + 2], 16) for i in (0, 2, 4)) for s in domain.states]
+
+
 def labels_entity(version: int) -> str:
     return f"states/labels/v{version}"
 
@@ -198,7 +203,7 @@ def stream_run(rec, run, table: pd.DataFrame, domain: Domain, *, prelabel_states
         for c in cols:
             rec.send_columns(f"{group}/{c.split('_')[0]}", indexes=idx,
                              columns=rr.Scalars.columns(scalars=table[c].to_numpy(float)))
-    colors = [tuple(int(s.color.lstrip("#")[i:i + 2], 16) for i in (0, 2, 4)) for s in domain.states]
+    colors = state_colors(domain)
     rec.log("states/prelabel", rr.StateConfiguration(values=list(domain.state_names), colors=colors), static=True)
     actions = table["action"].fillna("(none)").astype(str).to_numpy()
     rec.send_columns("states/primitive", indexes=idx, columns=rr.StateChange.columns(state=actions))
@@ -221,7 +226,7 @@ def send_labels(rec, states: np.ndarray, offsets_ns: np.ndarray, version: int, d
 
     states = np.asarray(states, dtype=object)
     change = np.flatnonzero(np.concatenate([[True], states[1:] != states[:-1]]))
-    colors = [tuple(int(s.color.lstrip("#")[i:i + 2], 16) for i in (0, 2, 4)) for s in domain.states]
+    colors = state_colors(domain)
     entity = labels_entity(version)
     rec.log(entity, rr.StateConfiguration(values=list(domain.state_names), colors=colors), static=True)
     rec.send_columns(entity, indexes=_indexes(rr, change, np.asarray(offsets_ns)[change]),

@@ -20,7 +20,7 @@ from nistbench.domain import load_domain
 from nistbench.estimation.base import smoothed_one_hot
 from nistbench.online.state_machine import Decision, EstimatedPolicy
 from nistbench.sim.config import SimConfig
-from nistbench.sim.run import T0_NS, simulate_run
+from nistbench.sim.run import T0_NS, setup_for, simulate_run
 from nistbench.sim.tasks import task as get_task
 
 TIME_LIMIT_S = 60.0
@@ -61,9 +61,7 @@ def run_trial(task: str, seed: int, *, method: str, estimator=None, config: SimC
                            done_s if success else min(r.duration_s, time_limit_s), 0, [], [], r.states,
                            tuple(map(float, r.setup.hole)))
 
-    from nistbench.sim.config import draw_setup
-
-    setup = draw_setup(config, np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[0]))
+    setup = setup_for(seed, config)
     policy = EstimatedPolicy(setup.policy, depth_m=spec.depth, states=domain.state_names,
                              rng=np.random.default_rng([seed, 7]), time_limit_s=time_limit_s)
     builder = FrameBuilder(run_id=f"{task}-{method}-{seed}", task=task, start_ns=T0_NS)

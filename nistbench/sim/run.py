@@ -77,6 +77,16 @@ def failure_reason(states: list[str], endings: list[tuple[str, str]], gripped: b
     return "failure", "not inserted"
 
 
+def seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """The run's three independent random streams: setup (randomization), sensor noise, image noise."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+
+
+def setup_for(seed: int, config: SimConfig) -> RunSetup:
+    """The randomization a run with this seed gets (the same hole, friction, ... whatever drives it)."""
+    return draw_setup(config, seed_streams(seed)[0])
+
+
 def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                  config: SimConfig = SimConfig(), domain: Domain | None = None, render: bool = True,
                  overwrite: bool = False, setup: RunSetup | None = None, controller=None,
@@ -92,7 +102,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
     wall0 = time.perf_counter()
     domain = domain or load_domain()
     spec = get_task(task)
-    setup_rng, noise_rng, image_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3))
+    setup_rng, noise_rng, image_rng = seed_streams(seed)
     setup = setup or draw_setup(config, setup_rng)
     plant = plant_for(spec, config.image_px)
     plant.reset(hole=setup.hole, friction=setup.friction, start=setup.start)
