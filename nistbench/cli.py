@@ -321,7 +321,7 @@ def fit(
 def eval_(
     dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")],
     protocol: Annotated[str, typer.Option(help="kfold (5 folds over runs) or loto (leave one task out).")],
-    methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: the paper's eight).")]
+    methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: the paper's eight, State-HF, Filter-HF).")]
     = None,
     jobs: Annotated[int, typer.Option(min=1, help="Cells (method x fold) run in parallel processes.")] = 1,
     out_dir: Annotated[Optional[Path], typer.Option("--out", help="Results folder (default: "
@@ -333,30 +333,33 @@ def eval_(
     = None,
     backbone: Annotated[str, typer.Option(help="Image backbone: 'nist-simclr' or a checkpoint file.")]
     = "nist-simclr",
+    seeds: Annotated[int, typer.Option(help="Training seeds per method and fold (random_state 0, 1, ...).")] = 3,
     rerun: Annotated[bool, typer.Option(help="Redo finished cells too.")] = False,
     root: Annotated[Path, _ROOT] = Path("labels"),
 ) -> None:
-    """Train and score every method on every fold of a protocol; write tables, plots and the configuration."""
+    """Train and score every method on every fold of a protocol and seed; write tables, plots and the
+    configuration."""
     from nistbench.bench.evaluate import EvalConfig, evaluate
 
     with _handled("finished cells are kept; run the same command again to resume"):
         config = EvalConfig(dataset=str(dataset), protocol=protocol,
                             methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods else (),
                             labels=labels, labels_root=str(root), splits=str(splits_file) if splits_file else None,
-                            backbone=backbone)
+                            backbone=backbone, seeds=seeds)
         path = evaluate(config, out=out_dir, jobs=jobs, rerun=rerun, progress=True, log=out.print)
     import pandas as pd
 
     summ = pd.read_csv(path / "summary.csv")
-    table = Table("method", "accuracy", "mean F1", "acc 95% CI", "latency s", "missed", "NLL", "fit s",
-                  title=f"{config.dataset_name}: {protocol}, {len(summ)} methods")
+    table = Table("method", "accuracy", "mean F1", "acc 95% CI", "latency s", "missed", "NLL", "ECE", "fit s",
+                  title=f"{config.dataset_name}: {protocol}, {len(summ)} methods x {seeds} seed(s)")
     for r in summ.itertuples():
         table.add_row(r.method, f"{r.accuracy_mean:.3f} ± {r.accuracy_std:.3f}",
                       f"{r.mean_f1_mean:.3f} ± {r.mean_f1_std:.3f}", f"[{r.accuracy_ci_low:.3f}, "
                       f"{r.accuracy_ci_high:.3f}]", f"{r.latency_s_mean:.2f}", f"{r.missed_mean:.2f}",
-                      f"{r.nll_mean:.2f}", f"{r.fit_s_mean:.1f}")
+                      f"{r.nll_mean:.2f}", f"{r.ece_pooled:.3f}", f"{r.fit_s_mean:.1f}")
     out.print(table)
-    out.print(f"wrote {path}/ (summary.md, results.csv/json, per_state_f1, confusion/, scores.png)")
+    out.print(f"wrote {path}/ (summary.md, paired.csv, predicates.md, calibration.csv, reliability.png, "
+              f"results.csv/json, per_state_f1, confusion/, scores.png)")
 
 
 @app.command()

@@ -36,7 +36,7 @@ def bench(estimation_split, tmp_path_factory):
 def _config(bench, protocol, **kw) -> EvalConfig:
     ds, root = bench
     return EvalConfig(dataset=str(ds.root), protocol=protocol, methods=kw.pop("methods", METHODS),
-                      labels_root=str(root / "labels"), **kw)
+                      labels_root=str(root / "labels"), seeds=kw.pop("seeds", 1), **kw)
 
 
 def test_kfold_writes_tidy_results_tables_and_plots_and_scores_equal_scikit_learn(bench, estimation_split,
@@ -44,17 +44,18 @@ def test_kfold_writes_tidy_results_tables_and_plots_and_scores_equal_scikit_lear
     ds, root = bench
     out = evaluate(_config(bench, "kfold"), out=root / "results" / "kfold")
     tidy = pd.read_csv(out / "results.csv")
-    assert set(tidy.columns) == {"method", "fold", "task", "metric", "value"}
-    assert len(tidy) == len(METHODS) * 3 * 6  # method x fold x (5 metrics + fit time)
+    assert set(tidy.columns) == {"method", "fold", "task", "seed", "metric", "value"}
+    assert len(tidy) == len(METHODS) * 3 * 7  # method x fold x (6 metrics + fit time)
     for name in ("summary.md", "summary.csv", "per_state_f1.csv", "per_state_f1.md", "config.json", "splits.json",
-                 "scores.png", "confusion/Manual.png", "confusion/Pred-MF.csv"):
+                 "scores.png", "confusion/Manual.png", "confusion/Pred-MF.csv", "predicates.csv", "predicates.md",
+                 "calibration.csv", "reliability.png", "paired.csv"):
         assert (out / name).exists(), name
     assert (out / "scores.png").stat().st_size > 10_000  # a real plot, not an empty canvas
     config = json.loads((out / "config.json").read_text())
     assert config["protocol"] == "kfold" and config["methods"] == list(METHODS) and len(config["runs"]) == 12
 
     # fold 1's Manual accuracy and mean F1 are scikit-learn's on that fold's test frames
-    cell = read_cell(out / "cells" / "Manual__fold01.json.gz")
+    cell = read_cell(out / "cells" / "Manual__fold01__seed0.json.gz")
     from nistbench.dataset import frames
     from nistbench.estimation.base import create
 
@@ -86,7 +87,7 @@ def test_loto_runs_one_cell_per_task_and_fold_and_both_protocols_are_plotted_tog
     tidy = pd.read_csv(out / "results.csv")
     assert tidy.groupby("method").fold.nunique().eq(3).all()
     assert set(tidy.task.dropna()) == set(ds.manifest.task)  # 4 held-out tasks x 3 folds
-    assert len(list((out / "cells").glob("Pred-MF__*.json.gz"))) == 12
+    assert len(list((out / "cells").glob("Pred-MF__*__seed0.json.gz"))) == 12
     assert (out.parent / "summary.png").exists() and kfold.parent == out.parent
 
 
@@ -97,18 +98,18 @@ def test_a_changed_split_recomputes_its_cells(bench, tmp_path):
     swapped = [{**f, "val": f["train"], "train": f["val"]} for f in folds]
     other = tmp_path / "swapped.json"
     sp.write(other, ds.name, "kfold", swapped, seed=0)
-    before = read_cell(out / "cells" / "Manual__fold00.json.gz")["key"]
+    before = read_cell(out / "cells" / "Manual__fold00__seed0.json.gz")["key"]
     messages = []
     evaluate(_config(bench, "kfold", methods=("Manual",), splits=str(other)), out=out, log=messages.append)
     assert not messages  # nothing kept: every fold changed
-    assert read_cell(out / "cells" / "Manual__fold00.json.gz")["key"] != before
+    assert read_cell(out / "cells" / "Manual__fold00__seed0.json.gz")["key"] != before
 
 
 def test_rerun_skips_finished_cells_unless_asked(bench):
     _, root = bench
     config = _config(bench, "kfold", methods=("Manual",))
     out = evaluate(config, out=root / "results" / "resume")
-    cell = out / "cells" / "Manual__fold00.json.gz"
+    cell = out / "cells" / "Manual__fold00__seed0.json.gz"
     before = cell.stat().st_mtime_ns
     messages = []
     evaluate(config, out=out, log=messages.append)
@@ -117,7 +118,7 @@ def test_rerun_skips_finished_cells_unless_asked(bench):
     assert cell.stat().st_mtime_ns > before
     # a changed parameter is another configuration: its cells run again
     key = read_cell(cell)["key"]
-    evaluate(_config(bench, "kfold", methods=("Manual",), seed=1), out=out)
+    evaluate(_config(bench, "kfold", methods=("Manual",), params={"Manual": {"contact_force_n": 2.0}}), out=out)
     assert read_cell(cell)["key"] != key
 
 
@@ -136,8 +137,8 @@ def test_bad_input_gets_one_clear_error_and_keeps_written_results(bench, tmp_pat
     shutil.copytree(root / "labels", labels)
     (labels / ds.name / "truth" / f"{ds.run_ids[4]}.yaml").unlink()
     with pytest.raises(NistbenchError, match=f"1 run\\(s\\) of {ds.name} have no labels.*{ds.run_ids[4]}"):
-        evaluate(EvalConfig(dataset=str(ds.root), protocol="kfold", methods=("Manual",), labels_root=str(labels)),
-                 out=out)
+        evaluate(EvalConfig(dataset=str(ds.root), protocol="kfold", methods=("Manual",), labels_root=str(labels),
+                            seeds=1), out=out)
     assert sorted(p.name for p in (out / "cells").iterdir()) == kept
 
     other = tmp_path / "other.json"
@@ -157,3 +158,101 @@ def test_bad_input_gets_one_clear_error_and_keeps_written_results(bench, tmp_pat
     with pytest.raises(EvalError, match=f"fold 0: state\\(s\\) .*{rare}.* have no training frame"):
         evaluate(_config(bench, "kfold", methods=("Manual",), splits=str(missing)), out=out)
     assert sorted(p.name for p in (out / "cells").iterdir()) == kept
+
+
+def test_seeds_paired_differences_predicate_scores_and_calibration(bench, domain):
+    """Two seeds per cell; the paired differences, predicate scores and calibration recomputed from the cells."""
+    from nistbench.bench.metrics import calibration
+
+    ds, root = bench
+    out = evaluate(_config(bench, "kfold", methods=("Pred", "Manual"), seeds=2), out=root / "results" / "seeds")
+    for seed in (0, 1):
+        assert len(list((out / "cells").glob(f"Pred__fold*__seed{seed}.json.gz"))) == 3
+    summary = pd.read_csv(out / "summary.csv").set_index("method")
+    assert (summary["seeds"] == 2).all() and summary.loc["Pred", "accuracy_seed_std"] >= 0
+    tidy = pd.read_csv(out / "results.csv")
+    acc = tidy[(tidy.method == "Pred") & (tidy.metric == "accuracy")]
+    # a fold's score is the mean over its seeds; the headline is the mean over folds of those
+    assert summary.loc["Pred", "accuracy_mean"] == pytest.approx(acc.groupby("fold").value.mean().mean())
+    assert summary.loc["Pred", "accuracy_seed_std"] == pytest.approx(acc.groupby("seed").value.mean().std(ddof=0))
+
+    cells = [read_cell(p) for p in sorted((out / "cells").glob("Pred__*.json.gz"))]
+    true = np.concatenate([r["true"] for c in cells for r in c["runs"].values()])
+    pred = np.concatenate([r["pred"] for c in cells for r in c["runs"].values()])
+    conf = np.concatenate([r["conf"] for c in cells for r in c["runs"].values()])
+    assert summary.loc["Pred", "ece_pooled"] == pytest.approx(calibration(conf, true == pred)["ece"])
+    assert summary.loc["Pred", "accuracy_pooled"] == pytest.approx(np.mean(true == pred))
+
+    # paired: Manual minus Pred, the pooled difference, inside its interval
+    pairs = pd.read_csv(out / "paired.csv").set_index(["method", "metric"])
+    row = pairs.loc[("Manual", "accuracy")]
+    assert row.reference == "Pred"
+    assert row.difference == pytest.approx(summary.loc["Manual", "accuracy_pooled"] - summary.loc["Pred", "accuracy_pooled"])
+    assert row.ci_low <= row.difference <= row.ci_high and 0 <= row.p_value <= 1
+    assert "Paired differences from Pred" in (out / "summary.md").read_text()
+
+    # predicate scores: each predicate's frames are the test frames whose labelled state specifies it
+    preds = pd.read_csv(out / "predicates.csv")
+    assert set(preds.predicate) == set(domain.predicate_names) and set(preds.method) == {"Pred"}
+    table = domain.value_table()
+    for name in domain.predicate_names:
+        j = list(domain.predicate_names).index(name)
+        specified = int((~np.isnan(table[true, j])).sum())
+        assert preds[preds.predicate == name].support.sum() == specified
+    c, k = cells[0], cells[0]["predicate_names"].index("visual-inserted")
+    truth = np.concatenate([table[r["true"], list(domain.predicate_names).index("visual-inserted")]
+                            for r in c["runs"].values()])
+    out_k = np.concatenate([r["predicates"][k] for r in c["runs"].values()])
+    keep = ~np.isnan(truth)
+    row = preds[(preds.fold == c["fold"]) & (preds.seed == c["seed"]) & (preds.predicate == "visual-inserted")].iloc[0]
+    assert row.accuracy == pytest.approx(np.mean(out_k[keep] == truth[keep]))
+    assert (out / "reliability.png").stat().st_size > 10_000
+
+
+def test_loto_intervals_resample_tasks_then_runs():
+    from nistbench.bench.report import bootstrap_units
+
+    runs = {f"{t}-{i:03d}": t for t, n in (("a", 2), ("b", 3), ("c", 4)) for i in range(n)}
+    members = {t: sum(1 for r in runs.values() if r == t) for t in "abc"}
+    for drawn in bootstrap_units(runs, by_task=True, n_boot=200, seed=1):
+        tasks = [runs[r] for r in drawn]
+        # a drawn task brings as many runs as it has; three tasks are drawn
+        counts = pd.Series(tasks).value_counts()
+        assert sum(counts[t] // members[t] for t in counts.index) == 3
+        assert all(counts[t] % members[t] == 0 for t in counts.index)
+    flat = bootstrap_units(runs, by_task=False, n_boot=50, seed=1)
+    assert all(len(d) == len(runs) for d in flat)
+
+
+def test_no_test_run_reaches_training_or_tuning(bench, monkeypatch):
+    """Every estimator's fit and fine_tune, spied on in a real benchmark of both protocols: the run ids they are
+    given never include one of the fold's test runs; a fold that gives a test run another role is refused."""
+    from nistbench.bench.evaluate import fold_frames
+    from nistbench.estimation.base import REGISTRY
+
+    ds, root = bench
+    seen: list[set] = []
+    classes = {k for c in REGISTRY.values() for k in c.__mro__}
+    for cls, name in ((k, n) for k in classes for n in ("fit", "fine_tune") if n in vars(k)):
+        if True:  # each class that defines the method itself, so an inherited one is spied on once
+            original = vars(cls)[name]
+
+            def spy(self, train, val=None, _original=original):
+                seen.append(set(train.run_id.astype(str)) | (set(val.run_id.astype(str)) if val is not None
+                                                             else set()))
+                return _original(self, train, val)
+
+            monkeypatch.setattr(cls, name, spy)
+    for protocol in ("kfold", "loto"):
+        folds = sp.read(root / "labels" / "splits" / ds.name / f"{protocol}.json")["folds"]
+        seen.clear()
+        evaluate(_config(bench, protocol, methods=("Pred", "State-MF", "Manual")),
+                 out=root / "results" / f"guard-{protocol}", rerun=True)
+        assert len(seen) == 3 * len(folds)
+        for fold in folds:  # each fit saw exactly one fold's training and validation runs
+            assert set(fold["train"]) | set(fold["val"]) in seen
+        assert all(any(ids == set(f["train"]) | set(f["val"]) and not ids & set(f["test"]) for f in folds)
+                   for ids in seen)
+    fold = {"fold": 0, "train": list(ds.run_ids[:6]), "val": list(ds.run_ids[6:9]), "test": list(ds.run_ids[5:])}
+    with pytest.raises(EvalError, match="fold 0: test run\\(s\\) .* are also training or validation runs"):
+        fold_frames(pd.DataFrame({"run_id": ds.run_ids}), fold)

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 from sklearn.mixture import GaussianMixture
 
 from nistbench.estimation.base import EstimatorError, create
-from nistbench.estimation.observation import Gaussian1D
-from nistbench.estimation.pred import PredMF
+from nistbench.estimation.observation import TRANSFORMS, Gaussian1D, GMMObservationModel
+from nistbench.estimation.pred import OUTLIERS, PredMF
 from nistbench.estimation.predicates import PredicateClassifiers
 
 
@@ -34,29 +36,72 @@ def test_unspecified_predicates_are_masked_out_of_training(split, fitted, domain
     assert fitted.n_train_["motion-force-dropping"] < len(train)
 
 
-def test_flattened_observation_model_equals_its_mixtures(fitted):
-    obs = fitted.observation_
-    h = np.random.default_rng(2).normal(0, 4, size=(40, len(fitted.predicates_["motion-force"])))
-    actions = np.random.default_rng(3).integers(0, len(fitted.actions_), 40)
-    eps, width = obs.outlier, obs.outlier_range
-    assert eps == 0.01  # Pred's default: each density is (1 - eps) GMM + eps uniform over `width` logits
-    expected = np.array([[sum(np.logaddexp(np.log1p(-eps) + obs.models_[p, s, a].logpdf(h[t, p]), np.log(eps / width))
+def _sigmoid(h):
+    return 1.0 / (1.0 + np.exp(-h))
+
+
+# g(h) written independently of observation.transform (for moderate logits)
+REFERENCE_TRANSFORMS = {"logit": lambda h: h, "log": lambda h: np.log(_sigmoid(h)), "prob": _sigmoid}
+
+
+@pytest.mark.parametrize("name", TRANSFORMS)
+def test_flattened_observation_model_equals_its_mixtures_on_the_transformed_output(name):
+    rng = np.random.default_rng(0)
+    n, n_states, n_actions = 600, 3, 2
+    states, actions = rng.integers(0, n_states, n), rng.integers(0, n_actions, n)
+    logits = rng.normal(states[:, None] * 2.0 - 2.0, 1.5, size=(n, 2))
+    eps = 0.01
+    obs = GMMObservationModel(transform=name, outlier=eps).fit(logits, states, actions, n_states, n_actions)
+    width = obs.outlier_range
+    h = rng.normal(0, 4, size=(40, 2))
+    act = rng.integers(0, n_actions, 40)
+    g = REFERENCE_TRANSFORMS[name](h)
+    expected = np.array([[sum(np.logaddexp(np.log1p(-eps) + obs.models_[p, s, a].logpdf(g[t, p]), np.log(eps / width))
                               for p in range(h.shape[1]))
-                          for s in range(len(fitted.states_))] for t, a in enumerate(actions)])
-    np.testing.assert_allclose(obs.log_likelihood(h, actions), expected, atol=1e-9)
-    absurd = obs.log_likelihood(np.full((1, h.shape[1]), 1e200), actions[:1])
+                          for s in range(n_states)] for t, a in enumerate(act)])
+    np.testing.assert_allclose(obs.log_likelihood(h, act), expected, atol=1e-9)
+    # the mixtures were fitted on g of the logits: their means sit where g puts each state's frames
+    s0 = (states == 0) & (actions == 0)
+    assert obs.models_[0, 0, 0].mu @ np.exp(obs.models_[0, 0, 0].log_w) == pytest.approx(
+        REFERENCE_TRANSFORMS[name](logits[s0, 0]).mean(), abs=0.05 if name == "prob" else 0.2)
+
+
+def test_the_outlier_component_bounds_a_predicates_veto(fitted):
+    obs = copy.deepcopy(fitted.observation_)
+    obs.transform, obs.outlier = "logit", 0.01
+    eps, width, n_p = obs.outlier, obs.outlier_range, len(fitted.predicates_["motion-force"])
+    actions = np.zeros(1, dtype=int)
+    absurd = obs.log_likelihood(np.full((1, n_p), 1e200), actions)
     assert not np.isnan(absurd).any()
     # an absurd logit is an outlier: every state gets the floor, so no predicate vetoes a state by itself
-    np.testing.assert_allclose(absurd, h.shape[1] * np.log(eps / width))
-    obs.outlier = 0.0
-    try:  # without the outlier component: the mixtures alone, and an absurd logit rules states out (-inf)
-        plain = np.array([[sum(obs.models_[p, s, a].logpdf(h[t, p]) for p in range(h.shape[1]))
-                           for s in range(len(fitted.states_))] for t, a in enumerate(actions)])
-        np.testing.assert_allclose(obs.log_likelihood(h, actions), plain, atol=1e-9)
-        absurd = obs.log_likelihood(np.full((1, h.shape[1]), 1e200), actions[:1])
-        assert not np.isnan(absurd).any() and np.isneginf(absurd).all()
-    finally:
-        obs.outlier = eps
+    np.testing.assert_allclose(absurd, n_p * np.log(eps / width))
+    obs.outlier = 0.0  # without the outlier component an absurd logit rules every state out (-inf), never NaN
+    absurd = obs.log_likelihood(np.full((1, n_p), 1e200), actions)
+    assert not np.isnan(absurd).any() and np.isneginf(absurd).all()
+
+
+def test_the_observation_model_is_chosen_on_validation_runs(split, fitted):
+    train, val, _ = split
+    # every candidate scored, the best one kept (the first of equal scores)
+    assert {(r["transform"], r["outlier"]) for r in fitted.selection_} == {(t, e) for t in TRANSFORMS
+                                                                            for e in OUTLIERS}
+    best = max(r["val_mean_f1"] for r in fitted.selection_)
+    first = next(r for r in fitted.selection_ if r["val_mean_f1"] == best)
+    assert (fitted.transform_, fitted.outlier_) == (first["transform"], first["outlier"])
+    # fixing the chosen values gives the same model, with nothing to choose
+    fixed = create("Pred-MF", target="truth_state", transform=fitted.transform_, outlier=fitted.outlier_).fit(train, val)
+    assert fixed.selection_ == []
+    run = val[val.run_id == val.run_id.iloc[0]]
+    np.testing.assert_allclose(fixed.predict_proba(run), fitted.predict_proba(run), atol=1e-12)
+    # deterministic: a second fit makes the same choice from the same scores
+    again = create("Pred-MF", target="truth_state").fit(train, val)
+    assert again.selection_ == fitted.selection_
+    with pytest.raises(EstimatorError, match="at least 2 validation runs"):
+        create("Pred-MF", target="truth_state").fit(train, run)
+    with pytest.raises(EstimatorError, match="unknown transform 'sqrt'"):
+        create("Pred-MF", target="truth_state", transform="sqrt").fit(train, val)
+    with pytest.raises(EstimatorError, match=r"outlier must be in \[0, 1\)"):
+        create("Pred-MF", target="truth_state", outlier=1.5).fit(train, val)
 
 
 def test_gmm_densities_are_normalized():

@@ -1,8 +1,12 @@
 """The benchmark harness: every method on every fold of a protocol (``nistbench eval``).
 
-A *cell* is one (method, fold): fit on the fold's training and validation runs, predict each test run, keep
-the per-frame estimates and the belief of the true state. Cells are independent, so they run in parallel
-processes (``jobs``) and each is written to ``OUT/cells/<method>__fold<k>.json.gz`` as soon as it finishes; a rerun
+A *cell* is one (method, fold, training seed): fit on the fold's training and validation runs, predict each test
+run, keep the per-frame estimates, the belief of the true state and of the estimate, and (for Pred and its
+ablations) each predicate classifier's output. **No test run reaches training or tuning**: ``fold_frames`` hands
+``fit`` the training and validation runs only and refuses a fold whose roles overlap; every setting a method
+chooses (Pred's observation model, State's and Filter's epoch) is chosen inside ``fit`` on those runs. Cells are
+independent, so they run in parallel processes (``jobs``) and each is written to
+``OUT/cells/<method>__fold<k>__seed<s>.json.gz`` as soon as it finishes; a rerun
 skips the cells whose file holds the same configuration key, so an interrupted benchmark resumes and a
 finished one is only re-scored. Scores (``nistbench.bench.report``) are computed from the cell files.
 
@@ -45,19 +49,26 @@ class EvalConfig:
     splits: str | None = None  # default labels/splits/<dataset>/<protocol>.json
     backbone: str = "nist-simclr"
     views: int = 2  # augmented image views for the learned baselines' training
-    seed: int = 0
+    seed: int = 0  # the first training seed (random_state); seeds seed .. seed + seeds - 1
+    seeds: int = 3  # training seeds per (method, fold)
     params: dict = field(default_factory=dict)  # method name -> constructor parameters (e.g. epochs)
 
     def __post_init__(self) -> None:
-        from nistbench.estimation.base import PAPER_METHODS, resolve_method
+        from nistbench.estimation.base import BENCHMARK_METHODS, resolve_method
 
+        if not isinstance(self.seeds, int) or self.seeds < 1:
+            raise EvalError(f"seeds must be a whole number of at least 1, got {self.seeds!r}")
         if self.protocol not in sp.PROTOCOLS:
             raise EvalError(f"unknown protocol {self.protocol!r}; protocols are {', '.join(sp.PROTOCOLS)}")
         try:
-            methods = tuple(resolve_method(m) for m in (self.methods or PAPER_METHODS))
+            methods = tuple(resolve_method(m) for m in (self.methods or BENCHMARK_METHODS))
         except NistbenchError as exc:
             raise EvalError(str(exc)) from None
         object.__setattr__(self, "methods", tuple(dict.fromkeys(methods)))
+
+    @property
+    def seed_values(self) -> range:
+        return range(self.seed, self.seed + self.seeds)
 
     @property
     def dataset_name(self) -> str:
@@ -110,7 +121,7 @@ def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
                     table[["run_id", "frame", "label"]].astype(str), index=False).values.tobytes()).hexdigest()[:16],
                 "parameters": {m: _parameters(m, config) for m in config.methods}}
     base = {k: v for k, v in resolved.items() if k not in ("methods", "nistbench", "parameters", "params", "dataset",
-                                                          "labels_root", "splits", "splits_file")}
+                                                          "labels_root", "splits", "splits_file", "seed", "seeds")}
     base["code"] = _code_digest()  # a changed estimator or harness recomputes its cells
     keys = {m: hashlib.sha256(json.dumps({**base, "method": m, "parameters": resolved["parameters"][m]},
                                          sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -126,20 +137,21 @@ def _code_digest() -> str:
     return source_digest("estimation", "bench/evaluate.py", "domain.py", "dataset/frames.py", "domains")
 
 
-def cell_key(prep: Prepared, method: str, fold: dict) -> str:
-    """The key of one cell: its method's configuration and the fold's run ids."""
-    return hashlib.sha256((prep.keys[method] + json.dumps(fold, sort_keys=True)).encode()).hexdigest()[:16]
+def cell_key(prep: Prepared, method: str, fold: dict, seed: int) -> str:
+    """The key of one cell: its method's configuration, the fold's run ids and the training seed."""
+    return hashlib.sha256((prep.keys[method] + json.dumps(fold, sort_keys=True) + f"|seed{seed}").encode()
+                          ).hexdigest()[:16]
 
 
 def _parameters(method: str, config: EvalConfig) -> dict:
     from nistbench.estimation.base import create
 
-    est = create(method, **_constructor(method, config))
-    return {k: v for k, v in est.get_params().items()}
+    est = create(method, **_constructor(method, config, config.seed))
+    return {k: v for k, v in est.get_params().items() if k != "random_state"}  # the seed is the cell's
 
 
-def _constructor(method: str, config: EvalConfig) -> dict:
-    params = {"target": "label", "random_state": config.seed, **config.params.get(method, {})}
+def _constructor(method: str, config: EvalConfig, seed: int) -> dict:
+    params = {"target": "label", **config.params.get(method, {}), "random_state": seed}
     if method != "Manual":
         params["backbone"] = config.backbone
     return params
@@ -160,8 +172,8 @@ def _check_folds(table: pd.DataFrame, folds: list[dict]) -> None:
 
 # --- cells --------------------------------------------------------------------------------------------------
 
-def cell_name(method: str, fold: dict) -> str:
-    return f"{method}__fold{fold['fold']:02d}" + (f"-{fold['task']}" if "task" in fold else "")
+def cell_name(method: str, fold: dict, seed: int) -> str:
+    return f"{method}__fold{fold['fold']:02d}" + (f"-{fold['task']}" if "task" in fold else "") + f"__seed{seed}"
 
 
 _TABLE: pd.DataFrame | None = None  # the frames table in a worker process
@@ -177,20 +189,34 @@ def _init_worker(table_path: str) -> None:
     _TABLE = pd.read_parquet(table_path)
 
 
-def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig) -> dict:
-    """Fit ``method`` on the fold's training/validation runs and estimate its test runs: per run, the true and
-    estimated state indices, the belief of the true state and the frame times."""
+def fold_frames(table: pd.DataFrame, fold: dict) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """(train, val, test) frames of a fold: the guard between test runs and training. A fold that gives a test
+    run another role too is refused, so the frames handed to ``fit`` hold no test run."""
+    test_ids = set(fold["test"])
+    overlap = sorted(test_ids & (set(fold["train"]) | set(fold["val"])))
+    if overlap:
+        raise EvalError(f"fold {fold['fold']}: test run(s) {', '.join(overlap[:5])} are also training or "
+                        f"validation runs")
+    train, val = table[table.run_id.isin(fold["train"])], table[table.run_id.isin(fold["val"])]
+    return train, val, table[table.run_id.isin(fold["test"])]
+
+
+def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, seed: int | None = None) -> dict:
+    """Fit ``method`` (``random_state`` = ``seed``, default ``config.seed``) on the fold's training/validation
+    runs and estimate its test runs: per run, the true and estimated state indices, the log belief of the true
+    state and the belief of the estimate (``conf``), the frame times, and for methods with predicate
+    classifiers their binary outputs (``predicates``, 1 where the logit is positive)."""
     from nistbench.domain import load_domain
     from nistbench.estimation.base import create
 
+    seed = config.seed if seed is None else seed
     domain = load_domain()
-    est = create(method, **_constructor(method, config))
-    train, val = table[table.run_id.isin(fold["train"])], table[table.run_id.isin(fold["val"])]
+    est = create(method, **_constructor(method, config, seed))
+    train, val, test = fold_frames(table, fold)
     t0 = time.perf_counter()
     est.fit(train, val)
     fit_s = time.perf_counter() - t0
     runs, t0 = {}, time.perf_counter()
-    test = table[table.run_id.isin(fold["test"])]
     for run_id, run in test.groupby("run_id", observed=True):
         run = run.sort_values("frame")
         beliefs = est.predict_proba(run)
@@ -198,23 +224,34 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig) -
         runs[str(run_id)] = {"true": y.tolist(), "pred": np.argmax(beliefs, axis=1).tolist(),
                              "log_p_true": np.round(np.log(np.maximum(beliefs[np.arange(len(y)), y], 1e-300)),
                                                     6).tolist(),
+                             "conf": np.round(beliefs.max(axis=1), 5).tolist(),
                              "t_s": np.round(run["t_s"].to_numpy(float), 4).tolist(),
                              "task": str(run["task"].iloc[0])}
-    return {"method": method, "fold": fold["fold"], "task": fold.get("task"), "fit_s": round(fit_s, 3),
-            "predict_s": round(time.perf_counter() - t0, 3), "runs": runs}
+        if hasattr(est, "predicate_logits"):
+            runs[str(run_id)]["predicates"] = (est.predicate_logits(run) > 0).astype(int).T.tolist()  # (P, T)
+    cell = {"method": method, "fold": fold["fold"], "task": fold.get("task"), "seed": seed,
+            "fit_s": round(fit_s, 3), "predict_s": round(time.perf_counter() - t0, 3), "runs": runs}
+    if hasattr(est, "predicate_logits"):
+        cell["predicate_names"] = est.predicate_names_
+    for attr in ("transform_", "outlier_", "best_epoch_"):  # what the method chose on validation runs
+        if hasattr(est, attr):
+            cell[attr.rstrip("_")] = getattr(est, attr)
+    return cell
 
 
-def _run_fold(table: pd.DataFrame, methods: list[str], fold: dict, config: EvalConfig, keys: dict[str, str],
-              cells_dir: str) -> int:
-    """A fold's methods one after the other; each cell is written as soon as it is done, so a failure later in
-    the fold keeps the cells before it."""
+def _run_fold(table: pd.DataFrame, methods: list[str], fold: dict, seed: int, config: EvalConfig,
+              keys: dict[str, str], cells_dir: str) -> int:
+    """A fold's methods for one seed, one after the other; each cell is written as soon as it is done, so a
+    failure later in the fold keeps the cells before it."""
     for m in methods:
-        write_cell(Path(cells_dir) / f"{cell_name(m, fold)}.json.gz", {"key": keys[m], **run_cell(table, m, fold, config)})
+        write_cell(Path(cells_dir) / f"{cell_name(m, fold, seed)}.json.gz",
+                   {"key": keys[m], **run_cell(table, m, fold, config, seed)})
     return len(methods)
 
 
-def _worker_fold(methods: list[str], fold: dict, config: EvalConfig, keys: dict[str, str], cells_dir: str) -> int:
-    return _run_fold(_TABLE, methods, fold, config, keys, cells_dir)
+def _worker_fold(methods: list[str], fold: dict, seed: int, config: EvalConfig, keys: dict[str, str],
+                 cells_dir: str) -> int:
+    return _run_fold(_TABLE, methods, fold, seed, config, keys, cells_dir)
 
 
 def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
@@ -235,23 +272,24 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
                                                  indent=1, default=str))
     write_atomic(out / "splits.json", json.dumps({"protocol": config.protocol, "folds": prep.folds}, indent=1))
     todo, kept = [], 0
-    for fold in prep.folds:
-        methods = []
-        for method in config.methods:
-            path = cells_dir / f"{cell_name(method, fold)}.json.gz"
-            if not rerun and path.exists() and _cell_key(path) == cell_key(prep, method, fold):
-                kept += 1
-            else:
-                methods.append(method)
-        if methods:
-            todo.append((methods, fold))
+    for seed in config.seed_values:
+        for fold in prep.folds:
+            methods = []
+            for method in config.methods:
+                path = cells_dir / f"{cell_name(method, fold, seed)}.json.gz"
+                if not rerun and path.exists() and _cell_key(path) == cell_key(prep, method, fold, seed):
+                    kept += 1
+                else:
+                    methods.append(method)
+            if methods:
+                todo.append((methods, fold, seed))
     if log and kept:
         log(f"{kept} finished cell(s) kept (--rerun to redo them)")
 
-    def keys(fold: dict) -> dict[str, str]:
-        return {m: cell_key(prep, m, fold) for m in config.methods}
+    def keys(fold: dict, seed: int) -> dict[str, str]:
+        return {m: cell_key(prep, m, fold, seed) for m in config.methods}
 
-    label = f"benchmark folds ({sum(len(m) for m, _ in todo)} cells)"
+    label = f"benchmark folds x seeds ({sum(len(m) for m, _, _ in todo)} cells)"
     if todo and jobs > 1:
         import tempfile
 
@@ -260,14 +298,14 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
             prep.table.to_parquet(table_path)
             # a failed cell or Ctrl-C stops the pool: the cells already written stay
             with process_pool(jobs, initializer=_init_worker, initargs=(table_path,)) as pool:
-                futures = [pool.submit(_worker_fold, m, f, config, keys(f), str(cells_dir)) for m, f in todo]
+                futures = [pool.submit(_worker_fold, m, f, s, config, keys(f, s), str(cells_dir)) for m, f, s in todo]
                 for fut in track(cf.as_completed(futures), label, total=len(futures), enabled=progress):
                     fut.result()
     else:
-        for methods, fold in track(todo, label, total=len(todo), enabled=progress):
-            _run_fold(prep.table, methods, fold, config, keys(fold), str(cells_dir))
-    write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f)}.json.gz" for f in prep.folds
-                                      for m in config.methods])
+        for methods, fold, seed in track(todo, label, total=len(todo), enabled=progress):
+            _run_fold(prep.table, methods, fold, seed, config, keys(fold, seed), str(cells_dir))
+    write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f, s)}.json.gz" for s in config.seed_values
+                                      for f in prep.folds for m in config.methods])
     return out
 
 

@@ -1,6 +1,6 @@
 """Scores of state estimates: frame accuracy and mean F1 (the paper's), per-state precision/recall/F1 and the
 confusion matrix, transition-detection latency, the negative log-likelihood of the true state, and bootstrap
-intervals over runs.
+intervals over runs, and the expected calibration error with its reliability bins.
 
 Frame scores use scikit-learn's own metrics, so ``accuracy`` equals ``accuracy_score`` and ``mean_f1`` equals
 ``f1_score(average="macro")`` over the states present in the truth or the estimate.
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.metrics import accuracy_score, confusion_matrix, f1_score, precision_recall_fscore_support
 
-__all__ = ["frame_scores", "transition_latencies", "Latency", "true_state_nll", "bootstrap_interval"]
+__all__ = ["frame_scores", "transition_latencies", "Latency", "true_state_nll", "bootstrap_interval", "calibration"]
 
 
 def frame_scores(y_true: Sequence[str], y_pred: Sequence[str], *, order: Sequence[str] | None = None) -> dict:
@@ -105,3 +105,33 @@ def bootstrap_interval(runs: Sequence, statistic: Callable[[list], float], *, n_
     tail = (1 - level) / 2 * 100
     lo, hi = np.percentile(values, [tail, 100 - tail])
     return float(lo), float(hi)
+
+
+def calibration(confidence: Sequence[float], correct: Sequence[bool], *, n_bins: int = 10) -> dict:
+    """Expected calibration error (Guo et al. 2017) of estimates with belief ``confidence`` in the estimated
+    state and whether each was ``correct``: the frames are binned by confidence into ``n_bins`` equal-width bins
+    of [0, 1] (a bin holds (low, high], the first one [0, high]), and
+
+        ECE = Σ_b (n_b / N) · |accuracy_b - mean confidence_b|.
+
+    Returns {"ece": float, "bins": [{"low", "high", "count", "confidence", "accuracy"} per bin]} (empty bins:
+    count 0, confidence and accuracy NaN)."""
+    conf = np.asarray(confidence, dtype=float)
+    hit = np.asarray(correct, dtype=bool)
+    if conf.shape != hit.shape or conf.ndim != 1:
+        raise ValueError(f"confidence and correct must be 1-d and the same length, got {conf.shape} and {hit.shape}")
+    if not len(conf):
+        raise ValueError("no frames to score")
+    if np.isnan(conf).any() or (conf < 0).any() or (conf > 1 + 1e-9).any():
+        raise ValueError("confidences must be probabilities in [0, 1]")
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    which = np.clip(np.searchsorted(edges, conf, side="left") - 1, 0, n_bins - 1)
+    bins, ece = [], 0.0
+    for b in range(n_bins):
+        m = which == b
+        n = int(m.sum())
+        c, a = (float(conf[m].mean()), float(hit[m].mean())) if n else (float("nan"), float("nan"))
+        if n:
+            ece += n / len(conf) * abs(a - c)
+        bins.append({"low": float(edges[b]), "high": float(edges[b + 1]), "count": n, "confidence": c, "accuracy": a})
+    return {"ece": float(ece), "bins": bins}

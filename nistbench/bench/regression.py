@@ -53,7 +53,7 @@ def _benchmark(work: Path, jobs: int, progress: bool, log) -> Path:
     labels = work / "nist-sim-ci-labels"
     from_truth(ds, labels / "nist-sim-ci" / "truth", overwrite=True)  # unchanged files are left as they are
     config = EvalConfig(dataset=str(data), protocol="kfold", labels="truth", labels_root=str(labels),
-                        splits=str(SPLITS / "kfold.json"))
+                        splits=str(SPLITS / "kfold.json"), seeds=1)  # one seed: CI's time; the tables publish 3
     return evaluate(config, out=work / "nist-sim-ci-results" / "kfold", jobs=jobs, progress=progress, log=log)
 
 

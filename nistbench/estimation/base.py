@@ -46,6 +46,8 @@ METHOD_MODULES = ("nistbench.estimation.manual", "nistbench.estimation.pred", "n
 
 
 PAPER_METHODS = ("Pred", "State", "Filter", "Manual", "Pred-Image", "Pred-MF", "State-Image", "State-MF")
+# the paper's eight and the learned baselines on Pred's handcrafted motion/force features (what the features buy)
+BENCHMARK_METHODS = (*PAPER_METHODS, "State-HF", "Filter-HF")
 
 
 def methods() -> list[str]:

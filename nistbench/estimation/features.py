@@ -13,6 +13,12 @@ steps it one frame at a time. Both give the same numbers. Features (SI units):
 * whether contact has been made (0/1).
 
 A NaN input (a stream with no sample yet) is replaced by the last finite value of that signal, or 0.
+
+The learned baselines (State, Filter: the paper's rows) read the motion/force signals **raw** instead
+(``RawWindow``, ``run_raw_windows``): for each frame, the last ``history`` frames' interval mean, min and max of
+every recorded pose, twist and wrench component (the frames table's summaries of the 500 Hz samples, as recorded:
+untared, in the recording's frame), oldest first, a run's first frame repeated before its start. No tare, no
+contact height, no derived quantity: what to compute from them is the encoder's to learn.
 """
 
 from __future__ import annotations
@@ -104,6 +110,53 @@ def table_features(frames: pd.DataFrame, **params) -> tuple[np.ndarray, pd.DataF
     return (np.concatenate(parts) if parts else np.zeros((0, len(NAMES)))), ordered
 
 
+# --- raw motion/force windows: the learned baselines' input ------------------------------------------------------
+
+RAW_SIGNALS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "wx_radps", "wy_radps", "wz_radps",
+               "fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")
+RAW_INPUTS = tuple(f"{s}_{stat}" for s in RAW_SIGNALS for stat in ("mean", "min", "max"))
+HISTORY = 16  # frames in a raw window: 1.6 s at the camera's 10 Hz, half a Lissajous search period (0.3 Hz)
+
+
+class RawWindow:
+    """The causal raw window of one run, a frame at a time: ``step(frame)`` -> (history · C,) values, the
+    oldest frame first, C = len(RAW_INPUTS). Equal to ``run_raw_windows`` row by row."""
+
+    def __init__(self, *, history: int = HISTORY) -> None:
+        if history < 1:
+            raise EstimatorError(f"a raw window needs at least 1 frame, got history={history}")
+        self.history = history
+        self.reset()
+
+    def reset(self) -> None:
+        self.last = np.zeros(len(RAW_INPUTS))
+        self.rows: deque = deque(maxlen=self.history)
+
+    def step(self, frame: Mapping) -> np.ndarray:
+        try:
+            x = np.array([float(frame[k]) for k in RAW_INPUTS])
+        except KeyError as exc:
+            raise EstimatorError(f"raw motion/force inputs need the frames table's {exc.args[0]!r} column") from None
+        self.last = np.where(np.isfinite(x), x, self.last)
+        if not self.rows:  # the run's first frame stands for the frames before it
+            self.rows.extend([self.last] * (self.history - 1))
+        self.rows.append(self.last)
+        return np.concatenate(self.rows)
+
+
+def run_raw_windows(run_frames: pd.DataFrame, *, history: int = HISTORY) -> np.ndarray:
+    """(T, history · C) raw windows of one run's frames in frame order (``RawWindow``, vectorized)."""
+    if history < 1:
+        raise EstimatorError(f"a raw window needs at least 1 frame, got history={history}")
+    missing = [c for c in RAW_INPUTS if c not in run_frames]
+    if missing:
+        raise EstimatorError(f"raw motion/force inputs need the frames table's {missing[0]!r} column")
+    run = run_frames.sort_values("frame") if "frame" in run_frames else run_frames
+    x = run[list(RAW_INPUTS)].astype(float).ffill().fillna(0.0).to_numpy()  # hold the last value, 0 before any
+    lag = np.arange(len(x))[:, None] + np.arange(1 - history, 1)[None, :]  # (T, history): oldest first
+    return x[np.maximum(lag, 0)].reshape(len(x), history * len(RAW_INPUTS))
+
+
 # --- image features: the frozen backbone's embedding (nistbench.estimation.embeddings) --------------------------
 
 MODALITIES = ("motion-force", "visual")  # the domain's predicate kinds, and the estimators' inputs
@@ -130,15 +183,27 @@ def image_features(frames: pd.DataFrame, *, view: int = 0, fingerprint: str | No
     return x
 
 
+MF_INPUTS = ("features", "raw")  # the motion/force modality as engineered features, or as raw windows
+
+
 def table_inputs(frames: pd.DataFrame, modalities: tuple[str, ...], *, fingerprint: str | None = None,
+                 mf_input: str = "features", history: int = HISTORY,
                  **mf_params) -> tuple[dict[str, np.ndarray], pd.DataFrame]:
-    """Each modality's (T, F) features of a frames table, and the table in the same (run, frame) order."""
+    """Each modality's (T, F) features of a frames table, and the table in the same (run, frame) order. The
+    motion/force modality is the engineered features (``mf_input="features"``, with ``mf_params``) or the raw
+    windows of ``history`` frames (``"raw"``)."""
+    if mf_input not in MF_INPUTS:
+        raise EstimatorError(f"unknown motion/force input {mf_input!r}; inputs are {', '.join(MF_INPUTS)}")
     if "frame" not in frames:
         raise EstimatorError("the frames table has no 'frame' column (the frame index in its run)")
     ordered = frames.sort_values(["run_id", "frame"], kind="stable") if "run_id" in frames else \
         frames.sort_values("frame", kind="stable")
     x = {}
-    if "motion-force" in modalities:
+    if "motion-force" in modalities and mf_input == "raw":
+        parts = [run_raw_windows(g, history=history) for _, g in ordered.groupby("run_id", sort=False, observed=True)] \
+            if "run_id" in ordered else [run_raw_windows(ordered, history=history)]
+        x["motion-force"] = np.concatenate(parts) if parts else np.zeros((0, history * len(RAW_INPUTS)))
+    elif "motion-force" in modalities:
         x["motion-force"] = table_features(ordered, **mf_params)[0]
     if "visual" in modalities:
         x["visual"] = image_features(ordered, fingerprint=fingerprint)

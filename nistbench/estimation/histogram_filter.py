@@ -1,7 +1,8 @@
 """Filter: a differentiable histogram filter with categorical normalization (Zachares et al. 2020), the
 paper's filtering baseline.
 
-Per modality m, an encoder (MLP on the standardized features) gives logits q_m over ``n_observations``
+Per modality m, an encoder (MLP on the standardized input: the raw motion/force window of ``history`` frames,
+as State's, or the image embedding) gives logits q_m over ``n_observations``
 observation classes o, and a learned table W_m (O, S) gives the observation model O_m(o | s) = softmax_o
 W_m[:, s] (normalized over observations: the "categorical normalization"). The likelihood of a state is
 
@@ -18,8 +19,9 @@ them (a window that contains a frame of that state): every state is present in a
 sequences, the paper's sampling. A window that starts at a run's first frame starts from the prior; a later
 one from the uniform belief. Each sequence reads one image view (clean or one augmented ``aug<v>``) for all
 its frames: the same image augmentation within one sequence. ``TRAINING``'s Adam settings, 10 epochs of
-N / 10 sequences, batch 64; the epoch with the best validation mean F1 is kept. Inference runs
-``forward_filter`` with the learned tables on a float64 copy of the encoders.
+as many sequences as there are windows, batch 64; the epoch with the best validation mean F1 is kept. Inference runs
+``forward_filter`` with the learned tables on a float64 copy of the encoders. ``Filter-HF`` reads Pred's
+handcrafted motion/force features instead of the raw window (not a paper row: what the features buy).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from sklearn.metrics import f1_score
 
 from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
 from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, seed_torch, torch_threads
-from nistbench.estimation.features import MODALITIES
+from nistbench.estimation.features import HISTORY, MODALITIES
 from nistbench.estimation.filter import forward_filter
 from nistbench.estimation.pred import BayesTracker, action_indices, backbone_fingerprint, counted_filter
 from nistbench.estimation.state import _Encoded, _state, modality_inputs
@@ -54,12 +56,13 @@ def draw_sequences(by_state: dict[int, np.ndarray], n: int, rng: np.random.Gener
 class HistogramFilter(Estimator):
     name = "Filter"
     modalities: tuple[str, ...] = MODALITIES
+    mf_input = "raw"  # the paper's Filter: learned encoders over the raw motion/force window, as State's
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", n_observations: int = 16, hidden: int = 64,
                  sequence_length: int = 10, sequences_per_epoch: int | None = None, epochs: int = TRAINING["epochs"],
                  batch_size: int = TRAINING["batch_size"], lr: float = TRAINING["lr"],
-                 weight_decay: float = TRAINING["weight_decay"], smoothing: float = 1.0,
+                 weight_decay: float = TRAINING["weight_decay"], smoothing: float = 1.0, history: int = HISTORY,
                  contact_force_n: float = 1.5, window: int = 5):
         super().__init__(domain=domain, target=target, random_state=random_state)
         self.backbone = backbone
@@ -72,6 +75,7 @@ class HistogramFilter(Estimator):
         self.lr = lr
         self.weight_decay = weight_decay
         self.smoothing = smoothing
+        self.history = history
         self.contact_force_n = contact_force_n
         self.window = window
 
@@ -257,3 +261,11 @@ class HistogramFilter(Estimator):
     def online(self) -> Tracker:
         self._check_fitted()
         return BayesTracker(self)
+
+
+@register
+class FilterHF(HistogramFilter):
+    """Filter on Pred's handcrafted motion/force features instead of the raw window (what the features buy)."""
+
+    name = "Filter-HF"
+    mf_input = "features"

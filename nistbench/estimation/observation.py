@@ -1,10 +1,15 @@
-"""The GMM observation model: p(h_p | s, a) for each predicate p, state s and action a.
+"""The GMM observation model: p(g(h_p) | s, a) for each predicate p, state s and action a.
 
-Each density is a scikit-learn ``GaussianMixture`` over the predicate classifier's logit h_p, fitted on the
-**validation** frames of (s, a): K = min(n_components, n / min_samples) components, ``reg_covar`` added to the
-variances. The predicates are independent given the state, so the frame's log-likelihood is
+Each density is a scikit-learn ``GaussianMixture`` over a transform g of the predicate classifier's output,
+fitted on the **validation** frames of (s, a): K = min(n_components, n / min_samples) components, ``reg_covar``
+added to the variances. The predicates are independent given the state, so the frame's log-likelihood is
 
-    log O(o | s, a) = Σ_p log p(h_p(o) | s, a).
+    log O(o | s, a) = Σ_p log p(g(ℓ_p(o)) | s, a),     ℓ_p the classifier's logit, σ(ℓ_p) its output h_p.
+
+The transforms (``TRANSFORMS``): ``"logit"`` g = ℓ (unbounded); ``"log"`` g = log h = log σ(ℓ) = -softplus(-ℓ)
+(bounded above by 0: the paper's O(h_φ(o) | s, a) on a log scale); ``"prob"`` g = h = σ(ℓ) in (0, 1), the
+paper's literal h_φ(o). Each density may be mixed with a uniform outlier component of weight ``outlier`` over
+``outlier_range`` units of g: (1 - ε) GMM + ε / range, which bounds one predicate's veto of a state.
 
 **Fallback** for pairs with too few frames: with fewer than ``min_samples`` validation frames of (s, a), the
 density is fitted on all of s's validation frames under any action; with fewer than ``min_samples`` of s, on
@@ -24,6 +29,19 @@ from sklearn.mixture import GaussianMixture
 
 _MEMO: dict[tuple, Gaussian1D] = {}
 OUTLIER_RANGE = 100.0  # logits: the width of the outlier component's uniform density
+TRANSFORMS = ("logit", "log", "prob")
+
+
+def transform(logits: np.ndarray, name: str) -> np.ndarray:
+    """g(ℓ) of an array of classifier logits: ``"logit"`` ℓ, ``"log"`` log σ(ℓ), ``"prob"`` σ(ℓ)."""
+    logits = np.asarray(logits, dtype=float)
+    if name == "logit":
+        return logits
+    if name == "log":
+        return -np.logaddexp(0.0, -logits)
+    if name == "prob":
+        return np.exp(-np.logaddexp(0.0, -logits))
+    raise ValueError(f"unknown transform {name!r}; transforms are {', '.join(TRANSFORMS)}")
 
 
 class Gaussian1D:
@@ -46,7 +64,11 @@ class GMMObservationModel:
     ``fallbacks_`` ({"state": n, "predicate": n}), and the compiled arrays."""
 
     def __init__(self, *, n_components: int = 2, min_samples: int = 20, reg_covar: float = 1e-2,
-                 random_state: int | None = 0, outlier: float = 0.0, outlier_range: float = OUTLIER_RANGE) -> None:
+                 random_state: int | None = 0, outlier: float = 0.0, outlier_range: float = OUTLIER_RANGE,
+                 transform: str = "logit") -> None:
+        if transform not in TRANSFORMS:
+            raise ValueError(f"unknown transform {transform!r}; transforms are {', '.join(TRANSFORMS)}")
+        self.transform = transform
         self.n_components = n_components
         self.min_samples = min_samples
         self.reg_covar = reg_covar
@@ -71,13 +93,17 @@ class GMMObservationModel:
 
     def fit(self, logits: np.ndarray, states: np.ndarray, actions: np.ndarray, n_states: int,
             n_actions: int, *, prior: GMMObservationModel | None = None) -> GMMObservationModel:
-        """``logits`` (T, P) of the validation frames, their ``states`` and ``actions`` (T,) indices.
+        """``logits`` (T, P) of the validation frames (the classifiers' ℓ; the model applies its transform), their
+        ``states`` and ``actions`` (T,) indices.
 
         ``prior`` (fine-tuning): a model fitted before on more data; a pair with too few frames here keeps the
         prior's density for it instead of falling back to the state's or the predicate's (``fallbacks_``
         counts these as ``trained``)."""
         self.models_, self.state_models_, self.predicate_models_ = {}, {}, {}
         self.fallbacks_ = {"state": 0, "predicate": 0, **({"trained": 0} if prior is not None else {})}
+        if prior is not None and getattr(prior, "transform", "logit") != self.transform:
+            raise ValueError(f"the prior model's transform is {prior.transform!r}, this one's {self.transform!r}")
+        logits = transform(logits, self.transform)
         for p in range(logits.shape[1]):
             broad = self.predicate_models_[p] = self._gmm(logits[:, p])
             for s in range(n_states):
@@ -109,12 +135,13 @@ class GMMObservationModel:
         self.log_norm_ = -0.5 * np.log(2 * np.pi * self.var_)
 
     def log_likelihood(self, logits: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """(T, S): Σ_p log p(h_p | s, a_t), each p a mixture's log density (log-sum-exp over its components)."""
+        """(T, S): Σ_p log p(g(ℓ_p) | s, a_t) of logits ℓ (T, P), each p a mixture's log density (log-sum-exp
+        over its components)."""
         with np.errstate(over="ignore", divide="ignore"):  # an absurd logit: -inf below, never NaN
             return self._log_likelihood(logits, actions)
 
     def _log_likelihood(self, logits: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        h = logits[:, :, None, None]  # (T, P, 1, 1)
+        h = transform(logits, getattr(self, "transform", "logit"))[:, :, None, None]  # (T, P, 1, 1)
         comp = self.log_w_[actions] + self.log_norm_[actions] - 0.5 * (h - self.mu_[actions]) ** 2 \
             / self.var_[actions]  # (T, P, S, K)
         m = comp.max(axis=-1, keepdims=True)

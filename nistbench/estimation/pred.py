@@ -22,11 +22,12 @@ from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
+from sklearn.metrics import f1_score
 
 from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
-from nistbench.estimation.features import MODALITIES, MFFeatures, table_inputs
+from nistbench.estimation.features import HISTORY, MODALITIES, MFFeatures, RawWindow, table_inputs
 from nistbench.estimation.filter import OnlineFilter, forward_filter, prior_from_counts, transition_from_counts
-from nistbench.estimation.observation import GMMObservationModel
+from nistbench.estimation.observation import TRANSFORMS, GMMObservationModel
 from nistbench.estimation.predicates import PredicateClassifiers
 
 
@@ -59,6 +60,9 @@ class ImageInput:
                                      f"{self.fingerprint})")
             self._backbone = b
         return self._backbone.embed(np.asarray(image)[None])[0].astype(float)
+
+
+OUTLIERS = (0.0, 0.001, 0.01)  # candidate outlier weights, chosen on validation runs (``select_observation``)
 
 
 def backbone_fingerprint(spec: str) -> str:
@@ -115,11 +119,12 @@ def counted_filter(est: Estimator, frames: pd.DataFrame, domain, smoothing: floa
 class Pred(Estimator):
     name = "Pred"
     modalities: tuple[str, ...] = MODALITIES
+    mf_input = "features"  # the motion/force predicates' logistic regressions read the engineered features
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", C: float = 1.0, gmm_components: int = 2, min_samples: int = 20,
                  reg_covar: float = 1e-2, smoothing: float = 1.0, contact_force_n: float = 1.5, window: int = 5,
-                 outlier: float = 0.01):
+                 transform: str = "auto", outlier: float | None = None):
         super().__init__(domain=domain, target=target, random_state=random_state)
         self.backbone = backbone
         self.C = C
@@ -129,6 +134,7 @@ class Pred(Estimator):
         self.smoothing = smoothing
         self.contact_force_n = contact_force_n
         self.window = window
+        self.transform = transform
         self.outlier = outlier
 
     def _inputs(self, frames: pd.DataFrame, fingerprint: str | None):
@@ -138,6 +144,10 @@ class Pred(Estimator):
     def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> Pred:
         if val_frames is None:
             raise EstimatorError("Pred fits its observation models on validation frames: pass val_frames")
+        if self.transform != "auto" and self.transform not in TRANSFORMS:
+            raise EstimatorError(f"unknown transform {self.transform!r}; transforms are auto, {', '.join(TRANSFORMS)}")
+        if self.outlier is not None and not 0 <= self.outlier < 1:
+            raise EstimatorError(f"outlier must be in [0, 1) or None (chosen on validation), got {self.outlier}")
         self._training(train_frames, "training")
         self._training(val_frames, "validation")
         domain = self._domain()
@@ -181,19 +191,75 @@ class Pred(Estimator):
         return tuned
 
     def _fit_filter(self, train: pd.DataFrame, val_frames: pd.DataFrame, domain, prior=None) -> None:
-        """The observation models on the validation frames' logits, the transitions from the training runs."""
+        """The transitions from the training runs; the observation models on the validation frames' logits, with
+        the transform and outlier weight chosen on the validation runs (``select_observation``) unless both are
+        given; fine-tuning (``prior``) keeps the trained model's choice."""
         x_va, va = self._inputs(val_frames, self.fingerprint_)
-        self.observation_ = GMMObservationModel(n_components=self.gmm_components, min_samples=self.min_samples,
-                                                reg_covar=self.reg_covar, random_state=self.random_state,
-                                                outlier=self.outlier)
-        self.observation_.fit(self._logits(x_va), self._targets(va, domain), action_indices(va, domain.actions),
-                              len(self.states_), len(self.actions_), prior=prior)
-        self.fallbacks_ = self.observation_.fallbacks_
+        logits, states, actions = self._logits(x_va), self._targets(va, domain), action_indices(va, domain.actions)
         self.log_transition_, self.log_prior_ = counted_filter(self, train, domain, self.smoothing)
+        if prior is None:
+            self.transform_, self.outlier_, self.selection_ = self.select_observation(
+                logits, states, actions, va["run_id"].astype(str).to_numpy())
+        self.observation_ = self._observation(self.transform_, self.outlier_).fit(
+            logits, states, actions, len(self.states_), len(self.actions_), prior=prior)
+        self.fallbacks_ = self.observation_.fallbacks_
+
+    def _observation(self, transform: str, outlier: float) -> GMMObservationModel:
+        return GMMObservationModel(n_components=self.gmm_components, min_samples=self.min_samples,
+                                   reg_covar=self.reg_covar, random_state=self.random_state, outlier=outlier,
+                                   transform=transform)
+
+    def select_observation(self, logits: np.ndarray, states: np.ndarray, actions: np.ndarray,
+                           runs: np.ndarray) -> tuple[str, float, list[dict]]:
+        """The observation model's transform and outlier weight, chosen on the validation runs only: they are
+        split into two halves (alternate runs in id order); each candidate's mixtures are fitted on one half and
+        the filtered estimates of the other half's runs scored, both ways; the candidate with the best mean F1
+        over all validation frames wins (ties: the earlier candidate, ``TRANSFORMS`` x ``OUTLIERS`` order).
+        Returns (transform, outlier, one row per candidate: transform, outlier, val_mean_f1)."""
+        transforms = TRANSFORMS if self.transform == "auto" else (self.transform,)
+        outliers = OUTLIERS if self.outlier is None else (self.outlier,)
+        if len(transforms) * len(outliers) == 1:
+            return transforms[0], outliers[0], []
+        ids = list(dict.fromkeys(runs))
+        if len(ids) < 2:
+            raise EstimatorError("choosing the observation model on validation needs at least 2 validation runs; "
+                                 "pass transform= and outlier= to fix them")
+        halves = [np.isin(runs, ids[0::2]), np.isin(runs, ids[1::2])]
+        S, A = len(self.states_), len(self.actions_)
+        pred = {(t, e): np.zeros(len(states), dtype=int) for t in transforms for e in outliers}
+        for fit_on, score_on in (halves, halves[::-1]):
+            rows = np.flatnonzero(score_on)
+            cuts = np.flatnonzero(np.r_[True, runs[rows][1:] != runs[rows][:-1]])
+            for t in transforms:
+                model = self._observation(t, 0.0).fit(logits[fit_on], states[fit_on], actions[fit_on], S, A)
+                for e in outliers:  # the outlier weight only enters the density, not the mixtures' fit
+                    model.outlier = e
+                    ll = model.log_likelihood(logits[rows], actions[rows])
+                    pred[t, e][rows] = np.concatenate([
+                        np.argmax(forward_filter(self.log_prior_, self.log_transition_, ll[i:j], actions[rows][i:j]),
+                                  axis=1) for i, j in zip(cuts, np.r_[cuts[1:], len(rows)])])
+        table = [{"transform": t, "outlier": e, "val_mean_f1": float(f1_score(states, p, average="macro"))}
+                 for (t, e), p in pred.items()]
+        best = max(table, key=lambda r: r["val_mean_f1"])  # max keeps the first of equal scores
+        return best["transform"], best["outlier"], table
 
     def _logits(self, x: dict[str, np.ndarray]) -> np.ndarray:
         """(T, P) logits of every predicate, modality by modality (the observation model's column order)."""
         return np.concatenate([self.classifiers_[m].logits(x[m]) for m in self.modalities], axis=1)
+
+    @property
+    def predicate_names_(self) -> list[str]:
+        """The predicates in the order of ``predicate_logits``' columns (modality by modality)."""
+        self._check_fitted()
+        names = self._domain().predicate_names
+        return [names[i] for m in self.modalities for i in self.predicates_[m]]
+
+    def predicate_logits(self, run_frames: pd.DataFrame) -> np.ndarray:
+        """(T, P) logits of the predicate classifiers on one run's frames, in frame order; σ of a logit is the
+        classifier's probability that the predicate holds."""
+        self._check_fitted()
+        x, _ = self._inputs(self._one_run(run_frames), self.fingerprint_)
+        return self._logits(x)
 
     def predict_proba(self, run_frames: pd.DataFrame) -> np.ndarray:
         self._check_fitted()
@@ -230,11 +296,21 @@ class FrameInputs:
     """One frame's features per modality, causally (the online twin of ``table_inputs``)."""
 
     def __init__(self, modalities, *, contact_force_n: float, window: int, backbone: str | None = None,
-                 fingerprint: str | None = None, image_dim: int = 0) -> None:
+                 fingerprint: str | None = None, image_dim: int = 0, mf_input: str = "features",
+                 history: int = HISTORY) -> None:
         self.modalities = modalities
-        self.mf = MFFeatures(contact_force_n=contact_force_n, window=window) if "motion-force" in modalities \
-            else None
+        self.mf = None
+        if "motion-force" in modalities:
+            self.mf = RawWindow(history=history) if mf_input == "raw" else \
+                MFFeatures(contact_force_n=contact_force_n, window=window)
         self.image = ImageInput(backbone, fingerprint, image_dim) if "visual" in modalities else None
+
+    @classmethod
+    def of(cls, est) -> FrameInputs:
+        """The inputs of a fitted estimator (its modalities, motion/force input and backbone)."""
+        return cls(est.modalities, contact_force_n=est.contact_force_n, window=est.window, backbone=est.backbone,
+                   fingerprint=est.fingerprint_, image_dim=est.image_dim_, mf_input=est.mf_input,
+                   history=getattr(est, "history", HISTORY))
 
     def reset(self) -> None:
         if self.mf is not None:
@@ -255,8 +331,7 @@ class BayesTracker(Tracker):
 
     def __init__(self, est) -> None:
         self.est = est
-        self.inputs = FrameInputs(est.modalities, contact_force_n=est.contact_force_n, window=est.window,
-                                  backbone=est.backbone, fingerprint=est.fingerprint_, image_dim=est.image_dim_)
+        self.inputs = FrameInputs.of(est)
         self.filter = OnlineFilter(est.log_prior_, est.log_transition_)
 
     def reset(self) -> None:

@@ -1,13 +1,17 @@
 """State: a direct classifier of the symbolic state (the paper's baseline), and its ablations.
 
-Each modality's features — the causal motion/force features and the frozen backbone's image embedding — are
-standardized and go through a small MLP encoder (``encoder_dim`` outputs, ReLU); the encodings are
+Each modality's input — the raw motion/force window (``features.run_raw_windows``: the last ``history`` frames
+of every pose, twist and wrench component, untared) and the frozen backbone's image embedding — is
+standardized and goes through its own small MLP encoder (``encoder_dim`` outputs, ReLU): the paper's learned
+features per modality. The encodings are
 concatenated and an MLP gives logits over the domain's states. Training: cross-entropy, frames drawn with
 replacement so that every state is equally likely (frame-level balancing), ``TRAINING``'s Adam settings
 (10 epochs of as many draws as training frames, batch 64). Where the frames table holds augmented image views
 (``aug<v>:*``), each drawn frame reads one view at random, the clean one included. After each epoch the
 validation frames are scored and the epoch with the best mean F1 is kept. The belief of a frame is the softmax
 of its logits; the estimate is its argmax. ``State-MF`` and ``State-Image`` use one modality's encoder.
+``State-HF`` reads Pred's handcrafted motion/force features (``contact_force_n``, ``window``) instead of the raw
+window: not a paper row, the measure of what those features are worth to a learned classifier.
 """
 
 from __future__ import annotations
@@ -24,15 +28,15 @@ from nistbench.estimation.embeddings import image_views
 from nistbench.estimation.encoders import (TRAINING, NumpyMLP, Standardizer, balanced_draw, log_softmax, mlp,
                                            seed_torch,
                                            torch_threads)
-from nistbench.estimation.features import MODALITIES, image_features, table_inputs
+from nistbench.estimation.features import HISTORY, MODALITIES, image_features, table_inputs
 from nistbench.estimation.pred import FrameInputs, backbone_fingerprint
 
 
 def modality_inputs(est: Estimator, frames: pd.DataFrame, *, views: bool = False):
     """Each modality's features of a frames table (and, with ``views``, a list of the image's views: the clean
     embedding first), in (run, frame) order, with the ordered table."""
-    x, ordered = table_inputs(frames, est.modalities, fingerprint=est.fingerprint_,
-                              contact_force_n=est.contact_force_n, window=est.window)
+    x, ordered = table_inputs(frames, est.modalities, fingerprint=est.fingerprint_, mf_input=est.mf_input,
+                              history=est.history, contact_force_n=est.contact_force_n, window=est.window)
     if "visual" in est.modalities:
         x["visual"] = [x["visual"]] + ([image_features(ordered, view=v)
                                         for v in range(1, image_views(ordered) + 1)] if views else [])
@@ -56,11 +60,13 @@ class _Encoded:
 class State(Estimator):
     name = "State"
     modalities: tuple[str, ...] = MODALITIES
+    mf_input = "raw"  # the paper's State: a learned encoder over the raw motion/force window
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", encoder_dim: int = 32, hidden: int = 64,
                  epochs: int = TRAINING["epochs"], batch_size: int = TRAINING["batch_size"], lr: float = TRAINING["lr"],
-                 weight_decay: float = TRAINING["weight_decay"], contact_force_n: float = 1.5, window: int = 5):
+                 weight_decay: float = TRAINING["weight_decay"], history: int = HISTORY,
+                 contact_force_n: float = 1.5, window: int = 5):
         super().__init__(domain=domain, target=target, random_state=random_state)
         self.backbone = backbone
         self.encoder_dim = encoder_dim
@@ -69,6 +75,7 @@ class State(Estimator):
         self.batch_size = batch_size
         self.lr = lr
         self.weight_decay = weight_decay
+        self.history = history
         self.contact_force_n = contact_force_n
         self.window = window
 
@@ -185,11 +192,18 @@ class StateImage(State):
     modalities = ("visual",)
 
 
+@register
+class StateHF(State):
+    """State on Pred's handcrafted motion/force features instead of the raw window (what the features buy)."""
+
+    name = "State-HF"
+    mf_input = "features"
+
+
 class _StateTracker(Tracker):
     def __init__(self, est: State) -> None:
         self.est = est
-        self.inputs = FrameInputs(est.modalities, contact_force_n=est.contact_force_n, window=est.window,
-                                  backbone=est.backbone, fingerprint=est.fingerprint_, image_dim=est.image_dim_)
+        self.inputs = FrameInputs.of(est)
 
     def reset(self) -> None:
         self.inputs.reset()
