@@ -331,8 +331,9 @@ def eval_(
     splits_file: Annotated[Optional[Path], typer.Option("--splits", help="Split file (default: the published "
                                                                         "labels/splits/<dataset>/<protocol>.json).")]
     = None,
-    backbone: Annotated[str, typer.Option(help="Image backbone: 'nist-simclr' or a checkpoint file.")]
-    = "nist-simclr",
+    backbone: Annotated[str, typer.Option(help="Image backbone: 'imagenet-mobilenetv2', 'nist-simclr' (not for "
+                                               "loto: it saw every task) or a checkpoint file.")]
+    = "imagenet-mobilenetv2",
     seeds: Annotated[int, typer.Option(help="Training seeds per method and fold (random_state 0, 1, ...).")] = 3,
     rerun: Annotated[bool, typer.Option(help="Redo finished cells too.")] = False,
     root: Annotated[Path, _ROOT] = Path("labels"),
@@ -360,6 +361,35 @@ def eval_(
     out.print(table)
     out.print(f"wrote {path}/ (summary.md, paired.csv, predicates.md, calibration.csv, reliability.png, "
               f"results.csv/json, per_state_f1, confusion/, scores.png)")
+
+
+@app.command()
+def efficiency(
+    dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")],
+    protocol: Annotated[str, typer.Option(help="kfold or loto.")],
+    sizes: Annotated[str, typer.Option(help="Training runs per task, comma-separated ('all': every run).")]
+    = "1,2,4,8,all",
+    methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: Pred, State, Filter "
+                                                        "and their -MF/-Image ablations).")] = None,
+    jobs: Annotated[int, typer.Option(min=1, help="Cells run in parallel processes.")] = 1,
+    seeds: Annotated[int, typer.Option(help="Training seeds per method and fold.")] = 3,
+    results: Annotated[Optional[Path], typer.Option(help="Results folder of the dataset (default: "
+                                                         "benchmarks/results/<dataset>).")] = None,
+    labels: Annotated[str, typer.Option(help="Label set: annotator name under labels/<dataset>/, or a folder.")]
+    = "truth",
+    backbone: Annotated[str, typer.Option(help="Image backbone (as for eval).")] = "imagenet-mobilenetv2",
+    root: Annotated[Path, _ROOT] = Path("labels"),
+) -> None:
+    """Data-efficiency curves: the benchmark with 1, 2, 4, 8 and all training runs per task in every fold."""
+    from nistbench.bench.efficiency import CURVE_METHODS, efficiency as run_efficiency, parse_sizes
+    from nistbench.bench.evaluate import EvalConfig
+
+    with _handled("finished cells are kept; run the same command again to resume"):
+        config = EvalConfig(dataset=str(dataset), protocol=protocol,
+                            methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods
+                            else CURVE_METHODS, labels=labels, labels_root=str(root), backbone=backbone, seeds=seeds)
+        path = run_efficiency(config, parse_sizes(sizes), results=results, jobs=jobs, progress=True, log=out.print)
+    out.print(f"wrote {path}/{protocol}.csv, .md and .png")
 
 
 @app.command()
@@ -585,7 +615,8 @@ def backbone_pretrain(
 
 
 @backbone_app.command("info")
-def backbone_info(spec: Annotated[str, typer.Argument(help="'nist-simclr' or a checkpoint file.")] = "nist-simclr"
+def backbone_info(spec: Annotated[str, typer.Argument(help="'nist-simclr', 'imagenet-mobilenetv2' or a checkpoint "
+                                                          "file.")] = "nist-simclr"
                   ) -> None:
     """Architecture, embedding size, input size and provenance of a backbone."""
     from nistbench.estimation.backbone import load_backbone
@@ -596,7 +627,7 @@ def backbone_info(spec: Annotated[str, typer.Argument(help="'nist-simclr' or a c
         _fail(exc)
     out.print(f"{b.name}: {b.info.get('architecture', 'small-resnet')}, embedding {b.dim}, input {b.input_px} px, "
               f"fingerprint {b.fingerprint}")
-    for key in ("method", "images", "final_loss", "train_seconds", "command"):
+    for key in ("method", "images", "final_loss", "train_seconds", "command", "weights", "sha256"):
         if key in b.info:
             out.print(f"  {key}: {b.info[key]}")
 

@@ -6,18 +6,19 @@ import numpy as np
 import pytest
 
 from nistbench.bench.metrics import frame_scores
-from nistbench.estimation.base import PAPER_METHODS, Estimator, EstimatorError, create, methods, resolve_method
+from nistbench.estimation.base import (BENCHMARK_METHODS, PAPER_METHODS, Estimator, EstimatorError, create, methods,
+                                      resolve_method)
 from nistbench.estimation.encoders import balanced_draw
 from nistbench.estimation.histogram_filter import draw_sequences
 from nistbench.recording import read_run
 
-LEARNED = [m for m in PAPER_METHODS if m != "Manual"]
+LEARNED = [m for m in BENCHMARK_METHODS if m != "Manual"]
 
 
 @pytest.fixture(scope="module")
 def fitted(estimation_split):
     _, train, val, _ = estimation_split
-    return {m: create(m, target="truth_state").fit(train, val) for m in PAPER_METHODS}
+    return {m: create(m, target="truth_state").fit(train, val) for m in BENCHMARK_METHODS}
 
 
 def test_the_eight_paper_methods_are_registered_by_name():
@@ -27,7 +28,7 @@ def test_the_eight_paper_methods_are_registered_by_name():
         create("Pred-X")
 
 
-@pytest.mark.parametrize("method", PAPER_METHODS)
+@pytest.mark.parametrize("method", BENCHMARK_METHODS)
 def test_method_fits_predicts_normalized_beliefs_and_online_equals_offline(estimation_split, fitted, method,
                                                                         tmp_path, domain):
     _, _, _, test = estimation_split
@@ -236,3 +237,36 @@ def test_fine_tuning_gives_an_adapted_copy_and_leaves_the_start_alone(estimation
         assert -1 <= tuned.best_epoch_ < tuned.epochs
     with pytest.raises(EstimatorError, match="nothing to fine-tune"):
         fitted["Manual"].fine_tune(own_train, own_val)
+
+
+def test_raw_windows_are_causal_oldest_first_and_hold_missing_samples():
+    """The learned baselines' raw input, written out by hand for a 4-frame run and history 3."""
+    import pandas as pd
+
+    from nistbench.estimation.features import RAW_INPUTS, RawWindow, run_raw_windows
+
+    values = np.arange(4 * len(RAW_INPUTS), dtype=float).reshape(4, len(RAW_INPUTS))
+    values[2, 0] = np.nan  # a missing sample holds the last value
+    run = pd.DataFrame(values, columns=list(RAW_INPUTS)).assign(frame=[3, 1, 0, 2])  # rows out of frame order
+    x = run_raw_windows(run, history=3)
+    by_frame = run.sort_values("frame")[list(RAW_INPUTS)].to_numpy()
+    held = by_frame.copy()
+    held[0, 0] = 0.0  # frame 0's missing value: nothing before it, so 0
+    expected = np.stack([np.concatenate([held[max(t + k, 0)] for k in (-2, -1, 0)]) for t in range(4)])
+    np.testing.assert_array_equal(x, expected)
+    # online, a frame at a time, the same values
+    w = RawWindow(history=3)
+    np.testing.assert_array_equal(np.stack([w.step(r) for r in run.sort_values("frame").to_dict("records")]), x)
+    with pytest.raises(EstimatorError, match="at least 1 frame"):
+        run_raw_windows(run, history=0)
+    with pytest.raises(EstimatorError, match="'fx_n_mean' column"):
+        run_raw_windows(run.drop(columns=["fx_n_mean"]))
+
+
+def test_paper_baselines_read_raw_windows_and_the_hf_variants_the_handcrafted_features(estimation_split, fitted):
+    from nistbench.estimation.features import NAMES, RAW_INPUTS
+
+    for method in ("State", "State-MF", "Filter"):
+        assert fitted[method].standardizers_["motion-force"].mean.shape == (16 * len(RAW_INPUTS),)
+    for method in ("State-HF", "Filter-HF"):
+        assert fitted[method].standardizers_["motion-force"].mean.shape == (len(NAMES),)

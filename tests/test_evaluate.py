@@ -256,3 +256,47 @@ def test_no_test_run_reaches_training_or_tuning(bench, monkeypatch):
     fold = {"fold": 0, "train": list(ds.run_ids[:6]), "val": list(ds.run_ids[6:9]), "test": list(ds.run_ids[5:])}
     with pytest.raises(EvalError, match="fold 0: test run\\(s\\) .* are also training or validation runs"):
         fold_frames(pd.DataFrame({"run_id": ds.run_ids}), fold)
+
+
+def test_loto_refuses_a_backbone_pretrained_on_the_held_out_task(bench):
+    with pytest.raises(EvalError, match="backbone 'nist-simclr' was pretrained on images of dsub, rect-8x7mm, "
+                                        "round-16mm, usb, which loto holds out"):
+        evaluate(_config(bench, "loto", methods=("Manual",), backbone="nist-simclr"))
+
+
+def test_training_runs_are_cut_to_nested_subsets_per_task():
+    from nistbench.bench.evaluate import subsample_training
+
+    tasks = {f"{t}-{i:03d}": t for t in ("a", "b") for i in range(6)}
+    fold = {"fold": 0, "train": sorted(r for r in tasks if int(r[-1]) < 5), "val": ["a-005"], "test": ["b-005"]}
+    one, three = (subsample_training([fold], tasks, n)[0] for n in (1, 3))
+    for n, cut in ((1, one), (3, three)):
+        assert sorted(tasks[r] for r in cut["train"]) == ["a"] * n + ["b"] * n
+        assert cut["val"] == fold["val"] and cut["test"] == fold["test"]
+    assert set(one["train"]) <= set(three["train"]) <= set(fold["train"])  # nested: a curve over more data
+    assert subsample_training([fold], tasks, None) == [fold]
+    with pytest.raises(EvalError, match="fold 0: task a has 5 training run\\(s\\), fewer than the 6 per task"):
+        subsample_training([fold], tasks, 6)
+    with pytest.raises(EvalError, match="training runs per task must be a whole number of at least 1"):
+        EvalConfig(dataset="d", protocol="kfold", train_runs=0)
+    with pytest.raises(EvalError, match="seeds must be a whole number of at least 1, got 0"):
+        EvalConfig(dataset="d", protocol="kfold", seeds=0)
+
+
+def test_data_efficiency_curve_runs_each_size_and_plots_it(bench):
+    from nistbench.bench.efficiency import efficiency, parse_sizes
+
+    ds, root = bench
+    assert parse_sizes("1,2,all") == (1, 2, None)
+    with pytest.raises(EvalError, match="got 'many'"):
+        parse_sizes("1,many")
+    out = efficiency(_config(bench, "loto", methods=("Manual", "Pred-MF")), parse_sizes("1,all"),
+                     results=root / "results" / "efficiency-test")
+    curve = pd.read_csv(out / "loto.csv")
+    assert set(curve.train_runs.astype(str)) == {"1", "all"} and set(curve.method) == {"Manual", "Pred-MF"}
+    one = pd.read_csv(root / "results" / "efficiency-test" / "loto-train1" / "summary.csv").set_index("method")
+    row = curve[(curve.method == "Pred-MF") & (curve.train_runs.astype(str) == "1")].iloc[0]
+    assert row.accuracy_mean == pytest.approx(one.loc["Pred-MF", "accuracy_mean"])
+    splits = json.loads((root / "results" / "efficiency-test" / "loto-train1" / "splits.json").read_text())
+    assert all(len(f["train"]) == len({r.rsplit("-", 1)[0] for r in f["train"]}) for f in splits["folds"])
+    assert (out / "loto.png").stat().st_size > 10_000 and "data efficiency" in (out / "loto.md").read_text()

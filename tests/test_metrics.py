@@ -52,3 +52,28 @@ def test_bootstrap_interval_over_runs():
     lo, hi = bootstrap_interval(runs, lambda rs: float(np.mean(np.concatenate(rs))), n_boot=500)
     assert 0.6 <= lo < 0.75 < hi <= 0.9
     assert bootstrap_interval(runs, lambda rs: float(np.mean(np.concatenate(rs))), n_boot=500) == (lo, hi)
+
+
+def test_expected_calibration_error_by_hand_and_against_an_independent_binning():
+    from nistbench.bench.metrics import calibration
+
+    # bins of width 0.5: (0, 0.5] holds 0.2 and 0.4 (1 of 2 right), (0.5, 1] holds 0.9 x 2 (2 of 2 right)
+    c = calibration([0.2, 0.4, 0.9, 0.9], [True, False, True, True], n_bins=2)
+    assert c["ece"] == pytest.approx(0.5 * abs(0.5 - 0.3) + 0.5 * abs(1.0 - 0.9))
+    assert [b["count"] for b in c["bins"]] == [2, 2]
+    rng = np.random.default_rng(0)
+    conf = rng.uniform(0.1, 1.0, 2000)
+    conf[:5] = [0.0, 0.1, 0.5, 1.0, 0.3]  # edges: a value on an edge belongs to the bin it closes
+    hit = rng.random(2000) < conf ** 2
+    import pandas as pd
+
+    bins = pd.cut(conf, np.linspace(0, 1, 11), include_lowest=True)  # right-closed, the first one [0, 0.1]
+    frame = pd.DataFrame({"bin": bins, "conf": conf, "hit": hit}).groupby("bin", observed=True)
+    reference = sum(len(g) / len(conf) * abs(g.hit.mean() - g.conf.mean()) for _, g in frame)
+    out = calibration(conf, hit)
+    assert out["ece"] == pytest.approx(reference, abs=1e-12)
+    assert sum(b["count"] for b in out["bins"]) == 2000
+    perfect = calibration(np.full(1000, 0.75), rng.random(1000) < 0.75)
+    assert perfect["ece"] < 0.05
+    with pytest.raises(ValueError, match="probabilities in \\[0, 1\\]"):
+        calibration([1.5], [True])

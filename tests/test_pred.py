@@ -205,3 +205,21 @@ def test_fine_tuning_from_zero_weights_is_the_plain_logistic_regression(split, f
         assert objective(ours[:, j], tuned.w_[j]) <= objective(reference[:, j], fitted.classifiers_[
             "motion-force"].w_[j]) * (1 + 1e-6) + 1e-9
         assert np.mean(np.sign(ours[mask, j]) == np.sign(reference[mask, j])) > 0.99
+
+
+def test_visual_heads_train_on_the_clean_and_every_augmented_view(split, domain):
+    train, val, _ = split
+    from nistbench.estimation.embeddings import image_views
+
+    views = image_views(train)
+    assert views >= 1
+    table = domain.value_table()
+    states = train.truth_state.map(domain.state_index).to_numpy()
+    augmented = create("Pred-Image", target="truth_state").fit(train, val)
+    clean = create("Pred-Image", target="truth_state", augment=False).fit(train, val)
+    for j, p in enumerate(domain.predicates):
+        if p.kind == "visual":
+            specified = int((~np.isnan(table[states, j])).sum())
+            assert clean.n_train_[p.name] == specified
+            assert augmented.n_train_[p.name] == (1 + views) * specified
+    assert not np.allclose(augmented.classifiers_["visual"].w_, clean.classifiers_["visual"].w_)

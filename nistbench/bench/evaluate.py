@@ -47,10 +47,11 @@ class EvalConfig:
     labels: str = "truth"
     labels_root: str = "labels"
     splits: str | None = None  # default labels/splits/<dataset>/<protocol>.json
-    backbone: str = "nist-simclr"
+    backbone: str = "imagenet-mobilenetv2"  # the paper's choice: pretrained on ImageNet, no task's images
     views: int = 2  # augmented image views for the learned baselines' training
     seed: int = 0  # the first training seed (random_state); seeds seed .. seed + seeds - 1
     seeds: int = 3  # training seeds per (method, fold)
+    train_runs: int | None = None  # training runs kept per task in each fold (data efficiency); None: all
     params: dict = field(default_factory=dict)  # method name -> constructor parameters (e.g. epochs)
 
     def __post_init__(self) -> None:
@@ -58,6 +59,8 @@ class EvalConfig:
 
         if not isinstance(self.seeds, int) or self.seeds < 1:
             raise EvalError(f"seeds must be a whole number of at least 1, got {self.seeds!r}")
+        if self.train_runs is not None and (not isinstance(self.train_runs, int) or self.train_runs < 1):
+            raise EvalError(f"training runs per task must be a whole number of at least 1, got {self.train_runs!r}")
         if self.protocol not in sp.PROTOCOLS:
             raise EvalError(f"unknown protocol {self.protocol!r}; protocols are {', '.join(sp.PROTOCOLS)}")
         try:
@@ -80,7 +83,31 @@ class EvalConfig:
 
 
 def default_out(config: EvalConfig) -> Path:
-    return Path("benchmarks") / "results" / config.dataset_name / config.protocol
+    suffix = f"-train{config.train_runs}" if config.train_runs is not None else ""
+    return Path("benchmarks") / "results" / config.dataset_name / f"{config.protocol}{suffix}"
+
+
+def subsample_training(folds: list[dict], tasks: dict[str, str], per_task: int | None) -> list[dict]:
+    """Each fold with its training runs cut to ``per_task`` runs of every task it trains on (validation and test
+    runs as they are). The kept runs are the first of a fixed permutation per (fold, task), so a smaller size's
+    runs are a subset of a larger one's. A task with fewer training runs than asked is refused."""
+    if per_task is None:
+        return folds
+    out = []
+    for fold in folds:
+        by_task: dict[str, list[str]] = {}
+        for r in sorted(fold["train"]):
+            by_task.setdefault(tasks[r], []).append(r)
+        kept = []
+        for task, runs in sorted(by_task.items()):
+            if len(runs) < per_task:
+                where = f"fold {fold['fold']}" + (f" (held-out task {fold['task']})" if "task" in fold else "")
+                raise EvalError(f"{where}: task {task} has {len(runs)} training run(s), fewer than the "
+                                f"{per_task} per task asked for")
+            seed = int.from_bytes(hashlib.sha256(f"{fold['fold']}|{task}".encode()).digest()[:8], "little")
+            kept += [runs[i] for i in np.random.default_rng(seed).permutation(len(runs))[:per_task]]
+        out.append({**fold, "train": sorted(kept)})
+    return out
 
 
 # --- preparing: the dataset, labels, splits and one frames table ------------------------------------------------
@@ -98,6 +125,7 @@ def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
     """Check the dataset, labels and splits, and build the frames table every cell reads."""
     from nistbench.dataset import Dataset
     from nistbench.estimation.backbone import load_backbone
+    from nistbench.estimation.base import REGISTRY
     from nistbench.estimation.embeddings import with_embeddings
     from nistbench.estimation.fitting import labelled_frames
 
@@ -110,16 +138,21 @@ def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
     if split["protocol"] != config.protocol:
         raise EvalError(f"{path} is a {split['protocol']} split, not {config.protocol}")
     sp.check_matches(split, ds.run_ids, path=path)
+    split["folds"] = subsample_training(split["folds"], dict(zip(ds.manifest["run_id"], ds.manifest["task"])),
+                                        config.train_runs)
     table = labelled_frames(ds, config.labels, annotator_root=Path(config.labels_root), progress=progress)
-    _check_folds(table, split["folds"])
+    missing = _check_folds(table, split["folds"], allow_missing=config.train_runs is not None)
     backbone = load_backbone(config.backbone)
-    table = with_embeddings(table, ds, backbone=backbone, views=config.views, progress=progress)
+    _check_pretraining(backbone, config, split["folds"])
+    if any("visual" in getattr(REGISTRY[m], "modalities", ()) for m in config.methods):  # image methods only
+        table = with_embeddings(table, ds, backbone=backbone, views=config.views, progress=progress)
     resolved = {"format": FORMAT, "nistbench": __version__, **asdict(config), "methods": list(config.methods),
                 "dataset_name": ds.name, "splits_file": str(path), "backbone_fingerprint": backbone.fingerprint,
                 "runs": {r: c for r, c in zip(ds.manifest["run_id"], ds.manifest["content_key"])},
                 "labels_digest": hashlib.sha256(pd.util.hash_pandas_object(
                     table[["run_id", "frame", "label"]].astype(str), index=False).values.tobytes()).hexdigest()[:16],
-                "parameters": {m: _parameters(m, config) for m in config.methods}}
+                "parameters": {m: _parameters(m, config) for m in config.methods},
+                "missing_training_states": missing}
     base = {k: v for k, v in resolved.items() if k not in ("methods", "nistbench", "parameters", "params", "dataset",
                                                           "labels_root", "splits", "splits_file", "seed", "seeds")}
     base["code"] = _code_digest()  # a changed estimator or harness recomputes its cells
@@ -127,6 +160,18 @@ def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
                                          sort_keys=True, default=str).encode()).hexdigest()[:16]
             for m in config.methods}
     return Prepared(config, table, split["folds"], keys, {**resolved, "keys": keys, "folds": split["folds"]})
+
+
+def _check_pretraining(backbone, config: EvalConfig, folds: list[dict]) -> None:
+    """Under leave-one-task-out, no stage may see a held-out task's data, labelled or not: a backbone pretrained
+    on images of a held-out task is refused."""
+    from nistbench.estimation.backbone import pretraining_tasks
+
+    held = sorted({f["task"] for f in folds if "task" in f} & set(pretraining_tasks(backbone)))
+    if held:
+        raise EvalError(f"backbone {config.backbone!r} was pretrained on images of {', '.join(held)}, which "
+                        f"{config.protocol} holds out (no stage may see a held-out task's data); use --backbone "
+                        f"imagenet-mobilenetv2 (the default) or a checkpoint pretrained without those tasks")
 
 
 def _code_digest() -> str:
@@ -157,17 +202,23 @@ def _constructor(method: str, config: EvalConfig, seed: int) -> dict:
     return params
 
 
-def _check_folds(table: pd.DataFrame, folds: list[dict]) -> None:
-    """Every state labelled anywhere in the dataset has training frames in every fold."""
+def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool = False) -> dict[int, list[str]]:
+    """Every state labelled anywhere in the dataset has training frames in every fold. ``allow_missing`` (a
+    data-efficiency size, where few runs may miss a rare state: part of what the curve measures) returns the
+    missing states per fold instead of refusing."""
     by_run = table.groupby("run_id", observed=True)["label"].agg(lambda s: set(s))
     every = set().union(*by_run.values)
+    found = {}
     for fold in folds:
         have = set().union(*(by_run[r] for r in fold["train"]))
         missing = sorted(every - have)
-        if missing:
+        if missing and allow_missing:
+            found[fold["fold"]] = missing
+        elif missing:
             where = f"fold {fold['fold']}" + (f" (held-out task {fold['task']})" if "task" in fold else "")
             raise EvalError(f"{where}: state(s) {', '.join(missing)} have no training frame; the learned methods "
                             f"cannot estimate them (record or label more runs, or change the split)")
+    return found
 
 
 # --- cells --------------------------------------------------------------------------------------------------

@@ -3,14 +3,18 @@
 1. **Predicate classifiers** (``nistbench.estimation.predicates``): a masked, state-balanced logistic regression
    per predicate, on its modality's features: the causal motion/force features
    (``nistbench.estimation.features``) for the ``motion-force`` predicates, the frozen image backbone's embedding
-   (``nistbench.estimation.embeddings``) for the ``visual`` ones (a linear head per visual predicate).
-2. **Observation model** (``nistbench.estimation.observation``): a GaussianMixture over each classifier's logit
-   per (state, action), fitted on the **validation** frames, with documented fallbacks, mixed with a small
-   uniform outlier component (``outlier``: weight 0.01 over 100 logits), so that no single predicate can veto a
-   state by hundreds of nats on a frame unlike any of the validation frames.
+   (``nistbench.estimation.embeddings``) for the ``visual`` ones (a linear head per visual predicate, trained on
+   the clean embedding and every augmented view the frames hold: ``augment``).
+2. **Observation model** (``nistbench.estimation.observation``): a GaussianMixture per (state, action) over a
+   transform of each classifier's output (``transform``: the logit ℓ, log h = log σ(ℓ), or h = σ(ℓ)), fitted on
+   the **validation** frames, with documented fallbacks, mixed with a uniform outlier component of weight
+   ``outlier`` (so that no single predicate can veto a state by hundreds of nats on a frame unlike any
+   validation frame). With ``transform="auto"`` and ``outlier=None`` (the defaults) both are chosen inside
+   ``fit`` on the validation runs alone (``select_observation``: fit on half of them, score the filtered
+   estimates of the other half, both ways), never on test runs.
 3. **Filter** (``nistbench.estimation.filter``): T(s | s', a) and b_0 from visit counts in the training runs,
    with ``smoothing`` added to the transitions the domain allows (and self-loops); the log-likelihood of a frame
-   is the sum over predicates of log p(h_p | s, a).
+   is the sum over predicates of log p(g(ℓ_p) | s, a).
 
 ``Pred`` uses every predicate; the ablations ``Pred-MF`` and ``Pred-Image`` only one modality's.
 """
@@ -25,7 +29,8 @@ import pandas as pd
 from sklearn.metrics import f1_score
 
 from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
-from nistbench.estimation.features import HISTORY, MODALITIES, MFFeatures, RawWindow, table_inputs
+from nistbench.estimation.embeddings import image_views
+from nistbench.estimation.features import HISTORY, MODALITIES, MFFeatures, RawWindow, image_features, table_inputs
 from nistbench.estimation.filter import OnlineFilter, forward_filter, prior_from_counts, transition_from_counts
 from nistbench.estimation.observation import TRANSFORMS, GMMObservationModel
 from nistbench.estimation.predicates import PredicateClassifiers
@@ -124,7 +129,7 @@ class Pred(Estimator):
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", C: float = 1.0, gmm_components: int = 2, min_samples: int = 20,
                  reg_covar: float = 1e-2, smoothing: float = 1.0, contact_force_n: float = 1.5, window: int = 5,
-                 transform: str = "auto", outlier: float | None = None):
+                 transform: str = "auto", outlier: float | None = None, augment: bool = True):
         super().__init__(domain=domain, target=target, random_state=random_state)
         self.backbone = backbone
         self.C = C
@@ -136,6 +141,7 @@ class Pred(Estimator):
         self.window = window
         self.transform = transform
         self.outlier = outlier
+        self.augment = augment
 
     def _inputs(self, frames: pd.DataFrame, fingerprint: str | None):
         return table_inputs(frames, self.modalities, fingerprint=fingerprint,
@@ -163,8 +169,9 @@ class Pred(Estimator):
             if not idx:
                 raise EstimatorError(f"domain {domain.name!r} has no {modality} predicates")
             self.predicates_[modality] = idx
+            x, y = self._head_inputs(modality, x_tr, tr, y_tr)
             self.classifiers_[modality] = PredicateClassifiers(C=self.C).fit(
-                x_tr[modality], y_tr, table[:, idx], [domain.predicates[i].name for i in idx])
+                x, y, table[:, idx], [domain.predicates[i].name for i in idx])
         self.n_train_ = {k: v for c in self.classifiers_.values() for k, v in c.n_train_.items()}
         self._fit_filter(tr, val_frames, domain)
         return self
@@ -185,10 +192,21 @@ class Pred(Estimator):
         x_tr, tr = self._inputs(train_frames, self.fingerprint_)
         y_tr = self._targets(tr, domain)
         for modality, idx in self.predicates_.items():
+            x, y = self._head_inputs(modality, x_tr, tr, y_tr)
             tuned.classifiers_[modality] = self.classifiers_[modality].fine_tune(
-                x_tr[modality], y_tr, table[:, idx], [domain.predicates[i].name for i in idx])
+                x, y, table[:, idx], [domain.predicates[i].name for i in idx])
         tuned._fit_filter(tr, val_frames, domain, prior=self.observation_)
         return tuned
+
+    def _head_inputs(self, modality: str, x: dict, ordered: pd.DataFrame, y: np.ndarray):
+        """A modality's training features and states for its predicate classifiers. The visual heads train on the
+        clean embedding and every augmented view the frames hold (random crop and colour distortion, the
+        paper's augmentation), each view a copy of the frames with the same states."""
+        if modality != "visual" or not self.augment:
+            return x[modality], y
+        views = [x["visual"]] + [image_features(ordered, view=v, fingerprint=self.fingerprint_)
+                                 for v in range(1, image_views(ordered) + 1)]
+        return np.concatenate(views), np.tile(y, len(views))
 
     def _fit_filter(self, train: pd.DataFrame, val_frames: pd.DataFrame, domain, prior=None) -> None:
         """The transitions from the training runs; the observation models on the validation frames' logits, with
