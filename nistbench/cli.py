@@ -321,9 +321,9 @@ def fit(
 def eval_(
     dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")],
     protocol: Annotated[str, typer.Option(help="kfold (5 folds over runs) or loto (leave one task out).")],
-    methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: the paper's eight, State-HF, Filter-HF).")]
-    = None,
-    jobs: Annotated[int, typer.Option(min=1, help="Cells (method x fold) run in parallel processes.")] = 1,
+    methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: the paper's eight, "
+                                                        "State-HF, Filter-HF).")] = None,
+    jobs: Annotated[int, typer.Option(min=1, help="Folds run in parallel processes.")] = 1,
     out_dir: Annotated[Optional[Path], typer.Option("--out", help="Results folder (default: "
                                                                "benchmarks/results/<dataset>/<protocol>).")] = None,
     labels: Annotated[str, typer.Option(help="Label set: annotator name under labels/<dataset>/, or a folder.")]

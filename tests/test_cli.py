@@ -49,3 +49,13 @@ def test_console_script_help():
     assert result.returncode == 0
     for command in ("record", "info", "doctor", "export"):
         assert command in result.stdout
+
+
+def test_eval_and_efficiency_refuse_bad_numbers_with_one_line(tmp_path):
+    for args, message in ((["eval", "--dataset", str(tmp_path), "--protocol", "kfold", "--seeds", "0"],
+                           "seeds must be a whole number of at least 1, got 0"),
+                          (["efficiency", "--dataset", str(tmp_path), "--protocol", "kfold", "--sizes", "1,lots"],
+                           "training runs per task must be whole numbers of at least 1 or 'all', got 'lots'")):
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2, result.output
+        assert message in result.output and "Traceback" not in result.output

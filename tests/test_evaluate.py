@@ -187,7 +187,8 @@ def test_seeds_paired_differences_predicate_scores_and_calibration(bench, domain
     pairs = pd.read_csv(out / "paired.csv").set_index(["method", "metric"])
     row = pairs.loc[("Manual", "accuracy")]
     assert row.reference == "Pred"
-    assert row.difference == pytest.approx(summary.loc["Manual", "accuracy_pooled"] - summary.loc["Pred", "accuracy_pooled"])
+    pooled = summary["accuracy_pooled"]
+    assert row.difference == pytest.approx(pooled["Manual"] - pooled["Pred"])
     assert row.ci_low <= row.difference <= row.ci_high and 0 <= row.p_value <= 1
     assert "Paired differences from Pred" in (out / "summary.md").read_text()
 

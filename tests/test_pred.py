@@ -10,7 +10,7 @@ from sklearn.mixture import GaussianMixture
 
 from nistbench.estimation.base import EstimatorError, create
 from nistbench.estimation.observation import TRANSFORMS, Gaussian1D, GMMObservationModel
-from nistbench.estimation.pred import OUTLIERS, PredMF
+from nistbench.estimation.pred import OUTLIERS, TEMPERATURES, PredMF
 from nistbench.estimation.predicates import PredicateClassifiers
 
 
@@ -60,6 +60,8 @@ def test_flattened_observation_model_equals_its_mixtures_on_the_transformed_outp
                               for p in range(h.shape[1]))
                           for s in range(n_states)] for t, a in enumerate(act)])
     np.testing.assert_allclose(obs.log_likelihood(h, act), expected, atol=1e-9)
+    obs.temperature = 0.5  # a tempered product scales the summed log densities
+    np.testing.assert_allclose(obs.log_likelihood(h, act), 0.5 * expected, atol=1e-9)
     # the mixtures were fitted on g of the logits: their means sit where g puts each state's frames
     s0 = (states == 0) & (actions == 0)
     assert obs.models_[0, 0, 0].mu @ np.exp(obs.models_[0, 0, 0].log_w) == pytest.approx(
@@ -83,13 +85,16 @@ def test_the_outlier_component_bounds_a_predicates_veto(fitted):
 def test_the_observation_model_is_chosen_on_validation_runs(split, fitted):
     train, val, _ = split
     # every candidate scored, the best one kept (the first of equal scores)
-    assert {(r["transform"], r["outlier"]) for r in fitted.selection_} == {(t, e) for t in TRANSFORMS
-                                                                            for e in OUTLIERS}
+    assert {(r["transform"], r["outlier"], r["temperature"]) for r in fitted.selection_} == {
+        (t, e, k) for t in TRANSFORMS for e in OUTLIERS for k in TEMPERATURES}
     best = max(r["val_mean_f1"] for r in fitted.selection_)
     first = next(r for r in fitted.selection_ if r["val_mean_f1"] == best)
-    assert (fitted.transform_, fitted.outlier_) == (first["transform"], first["outlier"])
+    assert (fitted.transform_, fitted.outlier_, fitted.temperature_) == (first["transform"], first["outlier"],
+                                                                         first["temperature"])
     # fixing the chosen values gives the same model, with nothing to choose
-    fixed = create("Pred-MF", target="truth_state", transform=fitted.transform_, outlier=fitted.outlier_).fit(train, val)
+    fixed = create("Pred-MF", target="truth_state", transform=fitted.transform_, outlier=fitted.outlier_,
+                   temperature=fitted.temperature_)
+    fixed.fit(train, val)
     assert fixed.selection_ == []
     run = val[val.run_id == val.run_id.iloc[0]]
     np.testing.assert_allclose(fixed.predict_proba(run), fitted.predict_proba(run), atol=1e-12)
@@ -102,6 +107,8 @@ def test_the_observation_model_is_chosen_on_validation_runs(split, fitted):
         create("Pred-MF", target="truth_state", transform="sqrt").fit(train, val)
     with pytest.raises(EstimatorError, match=r"outlier must be in \[0, 1\)"):
         create("Pred-MF", target="truth_state", outlier=1.5).fit(train, val)
+    with pytest.raises(EstimatorError, match=r"temperature must be in \(0, 1\]"):
+        create("Pred-MF", target="truth_state", temperature=2.0).fit(train, val)
 
 
 def test_gmm_densities_are_normalized():

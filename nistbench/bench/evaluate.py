@@ -284,25 +284,24 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, s
             "fit_s": round(fit_s, 3), "predict_s": round(time.perf_counter() - t0, 3), "runs": runs}
     if hasattr(est, "predicate_logits"):
         cell["predicate_names"] = est.predicate_names_
-    for attr in ("transform_", "outlier_", "best_epoch_"):  # what the method chose on validation runs
+    for attr in ("transform_", "outlier_", "temperature_", "best_epoch_"):  # what the method chose on validation runs
         if hasattr(est, attr):
             cell[attr.rstrip("_")] = getattr(est, attr)
     return cell
 
 
-def _run_fold(table: pd.DataFrame, methods: list[str], fold: dict, seed: int, config: EvalConfig,
-              keys: dict[str, str], cells_dir: str) -> int:
-    """A fold's methods for one seed, one after the other; each cell is written as soon as it is done, so a
-    failure later in the fold keeps the cells before it."""
-    for m in methods:
+def _run_fold(table: pd.DataFrame, fold: dict, cells: list[tuple[int, str, str]], config: EvalConfig,
+              cells_dir: str) -> int:
+    """A fold's cells ((seed, method, key) in seed order), one after the other; each is written as soon as it
+    is done, so a failure later in the fold keeps the cells before it."""
+    for seed, m, key in cells:
         write_cell(Path(cells_dir) / f"{cell_name(m, fold, seed)}.json.gz",
-                   {"key": keys[m], **run_cell(table, m, fold, config, seed)})
-    return len(methods)
+                   {"key": key, **run_cell(table, m, fold, config, seed)})
+    return len(cells)
 
 
-def _worker_fold(methods: list[str], fold: dict, seed: int, config: EvalConfig, keys: dict[str, str],
-                 cells_dir: str) -> int:
-    return _run_fold(_TABLE, methods, fold, seed, config, keys, cells_dir)
+def _worker_fold(fold: dict, cells: list[tuple[int, str, str]], config: EvalConfig, cells_dir: str) -> int:
+    return _run_fold(_TABLE, fold, cells, config, cells_dir)
 
 
 def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
@@ -310,9 +309,10 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
     """Run every missing cell of ``config`` into ``out`` (default ``benchmarks/results/<dataset>/<protocol>``),
     then write the tables and plots; returns ``out``. Finished cells are kept if a cell fails or on Ctrl-C.
 
-    The unit of work is a fold: one process fits a fold's methods one after the other, so the parts Pred and
-    its ablations share (features, predicate classifiers, mixtures) are computed once per fold (memoized by
-    content in ``nistbench.estimation``); the unit of results and of resuming is the cell."""
+    The unit of work is a fold: one process fits a fold's methods for every seed one after the other, so the
+    parts that do not depend on the seed or the method (features, the predicate classifiers Pred and its
+    ablations share) are computed once per fold (memoized by content in ``nistbench.estimation``); the unit
+    of results and of resuming is the cell."""
     from nistbench.bench.report import write_report
     from nistbench.progress import track
 
@@ -323,24 +323,22 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
                                                  indent=1, default=str))
     write_atomic(out / "splits.json", json.dumps({"protocol": config.protocol, "folds": prep.folds}, indent=1))
     todo, kept = [], 0
-    for seed in config.seed_values:
-        for fold in prep.folds:
-            methods = []
+    for fold in prep.folds:
+        cells = []
+        for seed in config.seed_values:
             for method in config.methods:
+                key = cell_key(prep, method, fold, seed)
                 path = cells_dir / f"{cell_name(method, fold, seed)}.json.gz"
-                if not rerun and path.exists() and _cell_key(path) == cell_key(prep, method, fold, seed):
+                if not rerun and path.exists() and _cell_key(path) == key:
                     kept += 1
                 else:
-                    methods.append(method)
-            if methods:
-                todo.append((methods, fold, seed))
+                    cells.append((seed, method, key))
+        if cells:
+            todo.append((fold, cells))
     if log and kept:
         log(f"{kept} finished cell(s) kept (--rerun to redo them)")
 
-    def keys(fold: dict, seed: int) -> dict[str, str]:
-        return {m: cell_key(prep, m, fold, seed) for m in config.methods}
-
-    label = f"benchmark folds x seeds ({sum(len(m) for m, _, _ in todo)} cells)"
+    label = f"benchmark folds ({sum(len(c) for _, c in todo)} cells)"
     if todo and jobs > 1:
         import tempfile
 
@@ -349,12 +347,12 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
             prep.table.to_parquet(table_path)
             # a failed cell or Ctrl-C stops the pool: the cells already written stay
             with process_pool(jobs, initializer=_init_worker, initargs=(table_path,)) as pool:
-                futures = [pool.submit(_worker_fold, m, f, s, config, keys(f, s), str(cells_dir)) for m, f, s in todo]
+                futures = [pool.submit(_worker_fold, f, c, config, str(cells_dir)) for f, c in todo]
                 for fut in track(cf.as_completed(futures), label, total=len(futures), enabled=progress):
                     fut.result()
     else:
-        for methods, fold, seed in track(todo, label, total=len(todo), enabled=progress):
-            _run_fold(prep.table, methods, fold, seed, config, keys(fold, seed), str(cells_dir))
+        for fold, cells in track(todo, label, total=len(todo), enabled=progress):
+            _run_fold(prep.table, fold, cells, config, str(cells_dir))
     write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f, s)}.json.gz" for s in config.seed_values
                                       for f in prep.folds for m in config.methods])
     return out

@@ -9,7 +9,10 @@ added to the variances. The predicates are independent given the state, so the f
 The transforms (``TRANSFORMS``): ``"logit"`` g = ℓ (unbounded); ``"log"`` g = log h = log σ(ℓ) = -softplus(-ℓ)
 (bounded above by 0: the paper's O(h_φ(o) | s, a) on a log scale); ``"prob"`` g = h = σ(ℓ) in (0, 1), the
 paper's literal h_φ(o). Each density may be mixed with a uniform outlier component of weight ``outlier`` over
-``outlier_range`` units of g: (1 - ε) GMM + ε / range, which bounds one predicate's veto of a state.
+``outlier_range`` units of g: (1 - ε) GMM + ε / range, which bounds one predicate's veto of a state. A
+``temperature`` τ scales the sum, log O = τ Σ_p log p(·): τ = 1 is the product of independent predicates; τ < 1
+tempers it where the predicates are correlated given the state (several predicates reading the same evidence
+would otherwise count it several times).
 
 **Fallback** for pairs with too few frames: with fewer than ``min_samples`` validation frames of (s, a), the
 density is fitted on all of s's validation frames under any action; with fewer than ``min_samples`` of s, on
@@ -65,10 +68,11 @@ class GMMObservationModel:
 
     def __init__(self, *, n_components: int = 2, min_samples: int = 20, reg_covar: float = 1e-2,
                  random_state: int | None = 0, outlier: float = 0.0, outlier_range: float = OUTLIER_RANGE,
-                 transform: str = "logit") -> None:
+                 transform: str = "logit", temperature: float = 1.0) -> None:
         if transform not in TRANSFORMS:
             raise ValueError(f"unknown transform {transform!r}; transforms are {', '.join(TRANSFORMS)}")
         self.transform = transform
+        self.temperature = temperature
         self.n_components = n_components
         self.min_samples = min_samples
         self.reg_covar = reg_covar
@@ -135,7 +139,7 @@ class GMMObservationModel:
         self.log_norm_ = -0.5 * np.log(2 * np.pi * self.var_)
 
     def log_likelihood(self, logits: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """(T, S): Σ_p log p(g(ℓ_p) | s, a_t) of logits ℓ (T, P), each p a mixture's log density (log-sum-exp
+        """(T, S): τ Σ_p log p(g(ℓ_p) | s, a_t) of logits ℓ (T, P), each p a mixture's log density (log-sum-exp
         over its components)."""
         with np.errstate(over="ignore", divide="ignore"):  # an absurd logit: -inf below, never NaN
             return self._log_likelihood(logits, actions)
@@ -150,4 +154,4 @@ class GMMObservationModel:
         eps = getattr(self, "outlier", 0.0)  # models saved before the setting existed: none
         if eps > 0:  # (1 - eps) GMM + eps uniform over outlier_range logits: a bounded veto
             per_predicate = np.logaddexp(np.log1p(-eps) + per_predicate, np.log(eps / self.outlier_range))
-        return per_predicate.sum(axis=1)
+        return getattr(self, "temperature", 1.0) * per_predicate.sum(axis=1)

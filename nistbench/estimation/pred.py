@@ -9,9 +9,11 @@
    transform of each classifier's output (``transform``: the logit ℓ, log h = log σ(ℓ), or h = σ(ℓ)), fitted on
    the **validation** frames, with documented fallbacks, mixed with a uniform outlier component of weight
    ``outlier`` (so that no single predicate can veto a state by hundreds of nats on a frame unlike any
-   validation frame). With ``transform="auto"`` and ``outlier=None`` (the defaults) both are chosen inside
-   ``fit`` on the validation runs alone (``select_observation``: fit on half of them, score the filtered
-   estimates of the other half, both ways), never on test runs.
+   validation frame), and the sum over predicates tempered by ``temperature`` τ (log O = τ Σ_p log p: the
+   predicates are not independent given the state). With ``transform="auto"``, ``outlier=None`` and
+   ``temperature=None`` (the defaults) all three are chosen inside ``fit`` on the validation runs alone
+   (``select_observation``: fit on half of them, score the filtered estimates of the other half, both ways),
+   never on test runs.
 3. **Filter** (``nistbench.estimation.filter``): T(s | s', a) and b_0 from visit counts in the training runs,
    with ``smoothing`` added to the transitions the domain allows (and self-loops); the log-likelihood of a frame
    is the sum over predicates of log p(g(ℓ_p) | s, a).
@@ -68,6 +70,7 @@ class ImageInput:
 
 
 OUTLIERS = (0.0, 0.001, 0.01)  # candidate outlier weights, chosen on validation runs (``select_observation``)
+TEMPERATURES = (1.0, 0.5, 0.25)  # candidate temperatures of the predicates' product, chosen the same way
 
 
 def backbone_fingerprint(spec: str) -> str:
@@ -129,7 +132,8 @@ class Pred(Estimator):
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", C: float = 1.0, gmm_components: int = 2, min_samples: int = 20,
                  reg_covar: float = 1e-2, smoothing: float = 1.0, contact_force_n: float = 1.5, window: int = 5,
-                 transform: str = "auto", outlier: float | None = None, augment: bool = True):
+                 transform: str = "auto", outlier: float | None = None, temperature: float | None = None,
+                 augment: bool = True):
         super().__init__(domain=domain, target=target, random_state=random_state)
         self.backbone = backbone
         self.C = C
@@ -141,6 +145,7 @@ class Pred(Estimator):
         self.window = window
         self.transform = transform
         self.outlier = outlier
+        self.temperature = temperature
         self.augment = augment
 
     def _inputs(self, frames: pd.DataFrame, fingerprint: str | None):
@@ -154,6 +159,9 @@ class Pred(Estimator):
             raise EstimatorError(f"unknown transform {self.transform!r}; transforms are auto, {', '.join(TRANSFORMS)}")
         if self.outlier is not None and not 0 <= self.outlier < 1:
             raise EstimatorError(f"outlier must be in [0, 1) or None (chosen on validation), got {self.outlier}")
+        if self.temperature is not None and not 0 < self.temperature <= 1:
+            raise EstimatorError(f"temperature must be in (0, 1] or None (chosen on validation), got "
+                                 f"{self.temperature}")
         self._training(train_frames, "training")
         self._training(val_frames, "validation")
         domain = self._domain()
@@ -216,50 +224,55 @@ class Pred(Estimator):
         logits, states, actions = self._logits(x_va), self._targets(va, domain), action_indices(va, domain.actions)
         self.log_transition_, self.log_prior_ = counted_filter(self, train, domain, self.smoothing)
         if prior is None:
-            self.transform_, self.outlier_, self.selection_ = self.select_observation(
+            self.transform_, self.outlier_, self.temperature_, self.selection_ = self.select_observation(
                 logits, states, actions, va["run_id"].astype(str).to_numpy())
-        self.observation_ = self._observation(self.transform_, self.outlier_).fit(
+        self.observation_ = self._observation(self.transform_, self.outlier_, self.temperature_).fit(
             logits, states, actions, len(self.states_), len(self.actions_), prior=prior)
         self.fallbacks_ = self.observation_.fallbacks_
 
-    def _observation(self, transform: str, outlier: float) -> GMMObservationModel:
+    def _observation(self, transform: str, outlier: float, temperature: float = 1.0) -> GMMObservationModel:
         return GMMObservationModel(n_components=self.gmm_components, min_samples=self.min_samples,
                                    reg_covar=self.reg_covar, random_state=self.random_state, outlier=outlier,
-                                   transform=transform)
+                                   transform=transform, temperature=temperature)
 
     def select_observation(self, logits: np.ndarray, states: np.ndarray, actions: np.ndarray,
-                           runs: np.ndarray) -> tuple[str, float, list[dict]]:
-        """The observation model's transform and outlier weight, chosen on the validation runs only: they are
-        split into two halves (alternate runs in id order); each candidate's mixtures are fitted on one half and
-        the filtered estimates of the other half's runs scored, both ways; the candidate with the best mean F1
-        over all validation frames wins (ties: the earlier candidate, ``TRANSFORMS`` x ``OUTLIERS`` order).
-        Returns (transform, outlier, one row per candidate: transform, outlier, val_mean_f1)."""
+                           runs: np.ndarray) -> tuple[str, float, float, list[dict]]:
+        """The observation model's transform, outlier weight and temperature, chosen on the validation runs only:
+        they are split into two halves (alternate runs in id order); each candidate's mixtures are fitted on one
+        half and the filtered estimates of the other half's runs scored, both ways; the candidate with the best
+        mean F1 over all validation frames wins (ties: the earlier candidate, in ``TRANSFORMS`` x ``OUTLIERS`` x
+        ``TEMPERATURES`` order). Returns (transform, outlier, temperature, one row per candidate: transform,
+        outlier, temperature, val_mean_f1)."""
         transforms = TRANSFORMS if self.transform == "auto" else (self.transform,)
         outliers = OUTLIERS if self.outlier is None else (self.outlier,)
-        if len(transforms) * len(outliers) == 1:
-            return transforms[0], outliers[0], []
+        temperatures = TEMPERATURES if self.temperature is None else (self.temperature,)
+        candidates = [(t, e, k) for t in transforms for e in outliers for k in temperatures]
+        if len(candidates) == 1:
+            return (*candidates[0], [])
         ids = list(dict.fromkeys(runs))
         if len(ids) < 2:
             raise EstimatorError("choosing the observation model on validation needs at least 2 validation runs; "
-                                 "pass transform= and outlier= to fix them")
+                                 "pass transform=, outlier= and temperature= to fix them")
         halves = [np.isin(runs, ids[0::2]), np.isin(runs, ids[1::2])]
         S, A = len(self.states_), len(self.actions_)
-        pred = {(t, e): np.zeros(len(states), dtype=int) for t in transforms for e in outliers}
+        pred = {c: np.zeros(len(states), dtype=int) for c in candidates}
         for fit_on, score_on in (halves, halves[::-1]):
             rows = np.flatnonzero(score_on)
             cuts = np.flatnonzero(np.r_[True, runs[rows][1:] != runs[rows][:-1]])
             for t in transforms:
                 model = self._observation(t, 0.0).fit(logits[fit_on], states[fit_on], actions[fit_on], S, A)
-                for e in outliers:  # the outlier weight only enters the density, not the mixtures' fit
-                    model.outlier = e
-                    ll = model.log_likelihood(logits[rows], actions[rows])
-                    pred[t, e][rows] = np.concatenate([
-                        np.argmax(forward_filter(self.log_prior_, self.log_transition_, ll[i:j], actions[rows][i:j]),
-                                  axis=1) for i, j in zip(cuts, np.r_[cuts[1:], len(rows)])])
-        table = [{"transform": t, "outlier": e, "val_mean_f1": float(f1_score(states, p, average="macro"))}
-                 for (t, e), p in pred.items()]
+                for e in outliers:  # the outlier weight and the temperature only enter the density, not the fit
+                    for k in temperatures:
+                        model.outlier, model.temperature = e, k
+                        ll = model.log_likelihood(logits[rows], actions[rows])
+                        pred[t, e, k][rows] = np.concatenate([
+                            np.argmax(forward_filter(self.log_prior_, self.log_transition_, ll[i:j],
+                                                     actions[rows][i:j]), axis=1)
+                            for i, j in zip(cuts, np.r_[cuts[1:], len(rows)])])
+        table = [{"transform": t, "outlier": e, "temperature": k,
+                  "val_mean_f1": float(f1_score(states, p, average="macro"))} for (t, e, k), p in pred.items()]
         best = max(table, key=lambda r: r["val_mean_f1"])  # max keeps the first of equal scores
-        return best["transform"], best["outlier"], table
+        return best["transform"], best["outlier"], best["temperature"], table
 
     def _logits(self, x: dict[str, np.ndarray]) -> np.ndarray:
         """(T, P) logits of every predicate, modality by modality (the observation model's column order)."""
