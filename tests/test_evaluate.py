@@ -291,8 +291,16 @@ def test_data_efficiency_curve_runs_each_size_and_plots_it(bench):
     assert parse_sizes("1,2,all") == (1, 2, None)
     with pytest.raises(EvalError, match="got 'many'"):
         parse_sizes("1,many")
+    results = root / "results" / "efficiency-test"
+    main = evaluate(_config(bench, "loto", methods=("Manual", "Pred-MF"), seeds=2), out=results / "loto")
+    before = (main / "summary.csv").read_bytes()
+    messages = []
     out = efficiency(_config(bench, "loto", methods=("Manual", "Pred-MF")), parse_sizes("1,all"),
-                     results=root / "results" / "efficiency-test")
+                     results=results, log=messages.append)
+    # size 'all' starts from the protocol's finished cells of these methods and seed, and leaves its report alone
+    assert "24 finished cell(s) kept" in " ".join(messages)
+    assert (main / "summary.csv").read_bytes() == before
+    assert len(list((results / "loto-trainall" / "cells").glob("*.json.gz"))) == 24
     curve = pd.read_csv(out / "loto.csv")
     assert set(curve.train_runs.astype(str)) == {"1", "all"} and set(curve.method) == {"Manual", "Pred-MF"}
     one = pd.read_csv(root / "results" / "efficiency-test" / "loto-train1" / "summary.csv").set_index("method")

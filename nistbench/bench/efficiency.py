@@ -2,7 +2,9 @@
 
 For each size n (runs per task) the benchmark of a protocol runs with every fold's training runs cut to n of
 each task (``EvalConfig.train_runs``, ``evaluate.subsample_training``: nested subsets, validation and test runs
-unchanged), into ``<results>/<protocol>-train<n>/``; the size ``all`` is the protocol's own folder. The curve
+unchanged), into ``<results>/<protocol>-train<n>/``. The size ``all`` goes to ``<protocol>-trainall/``, which
+starts from the protocol's own finished cells of the same seeds (their keys are the same, so they are kept, not
+recomputed; the protocol's folder and its report stay as they are). The curve
 (``OUT/<protocol>.csv``, ``.md`` and ``.png``) holds, per method and size, the mean and std over folds of the
 fold scores (a fold's score is the mean over its seeds) and the pooled score with its bootstrap interval,
 read from each size's ``summary.csv``.
@@ -52,7 +54,9 @@ def efficiency(config: EvalConfig, sizes: tuple[int | None, ...] = SIZES, *, res
     rows = []
     for n in sizes:
         sized = replace(config, train_runs=n)
-        folder = results / default_out(sized).name
+        folder = results / f"{config.protocol}-train{'all' if n is None else n}"
+        if n is None:
+            _reuse_cells(results / config.protocol / "cells", folder / "cells", sized)
         if log:
             log(f"{config.protocol}, {'every' if n is None else n} training run(s) per task -> {folder}")
         evaluate(sized, out=folder, jobs=jobs, progress=progress, log=log)
@@ -66,6 +70,19 @@ def efficiency(config: EvalConfig, sizes: tuple[int | None, ...] = SIZES, *, res
     write_atomic(out / f"{config.protocol}.md", curve_markdown(curve, config))
     _plot(out / f"{config.protocol}.png", curve, config)
     return out
+
+
+def _reuse_cells(source: Path, target: Path, config: EvalConfig) -> None:
+    """Copy the protocol's finished cells of these methods and seeds (``evaluate`` keeps those whose key matches
+    and recomputes the others)."""
+    import shutil
+
+    for m in config.methods:
+        for seed in config.seed_values:
+            for path in source.glob(f"{m}__fold*__seed{seed}.json.gz"):
+                if not (target / path.name).exists():
+                    target.mkdir(parents=True, exist_ok=True)
+                    shutil.copy2(path, target / path.name)
 
 
 def _runs_per_task(folder: Path, tasks: dict[str, str]) -> float:
