@@ -88,6 +88,12 @@ def test_loto_runs_one_cell_per_task_and_fold_and_both_protocols_are_plotted_tog
     assert tidy.groupby("method").fold.nunique().eq(3).all()
     assert set(tidy.task.dropna()) == set(ds.manifest.task)  # 4 held-out tasks x 3 folds
     assert len(list((out / "cells").glob("Pred-MF__*__seed0.json.gz"))) == 12
+    # loto numbers its folds 0-2 within each held-out task: the summary's folds are the 12 (fold, task) pairs
+    summary = pd.read_csv(out / "summary.csv").set_index("method")
+    acc = tidy[(tidy.method == "Pred-MF") & (tidy.metric == "accuracy")].value
+    assert summary.loc["Pred-MF", "folds"] == 12
+    assert summary.loc["Pred-MF", "accuracy_mean"] == pytest.approx(acc.mean())
+    assert summary.loc["Pred-MF", "accuracy_std"] == pytest.approx(acc.std(ddof=0))
     assert (out.parent / "summary.png").exists() and kfold.parent == out.parent
 
 
@@ -165,7 +171,9 @@ def test_seeds_paired_differences_predicate_scores_and_calibration(bench, domain
     from nistbench.bench.metrics import calibration
 
     ds, root = bench
-    out = evaluate(_config(bench, "kfold", methods=("Pred", "Manual"), seeds=2), out=root / "results" / "seeds")
+    # the shipped small backbone keeps this test quick; the benchmark's default is checked in test_backbone.py
+    out = evaluate(_config(bench, "kfold", methods=("Pred", "Manual"), seeds=2, backbone="nist-simclr"),
+                   out=root / "results" / "seeds")
     for seed in (0, 1):
         assert len(list((out / "cells").glob(f"Pred__fold*__seed{seed}.json.gz"))) == 3
     summary = pd.read_csv(out / "summary.csv").set_index("method")
@@ -247,7 +255,7 @@ def test_no_test_run_reaches_training_or_tuning(bench, monkeypatch):
     for protocol in ("kfold", "loto"):
         folds = sp.read(root / "labels" / "splits" / ds.name / f"{protocol}.json")["folds"]
         seen.clear()
-        evaluate(_config(bench, protocol, methods=("Pred", "State-MF", "Manual")),
+        evaluate(_config(bench, protocol, methods=("Pred-MF", "State-MF", "Manual")),
                  out=root / "results" / f"guard-{protocol}", rerun=True)
         assert len(seen) == 3 * len(folds)
         for fold in folds:  # each fit saw exactly one fold's training and validation runs

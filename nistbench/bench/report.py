@@ -209,9 +209,10 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
                                 for k in ("true", "pred", "conf"))
         reliability[m] = calibration(conf, y_true == y_pred)
         ci = bootstrap(mc, len(states), by_task=by_task)
-        entry = {"method": m, "folds": len({c["fold"] for c in mc}), "seeds": len({c.get("seed", 0) for c in mc})}
-        per_cell = pd.DataFrame([{"fold": c["fold"], "seed": c.get("seed", 0),
+        # a fold is (fold, held-out task): loto numbers its folds 0-2 within each task
+        per_cell = pd.DataFrame([{"fold": f"{c['fold']}-{c['task']}", "seed": c.get("seed", 0),
                                   **{k: s[k] for k in (*METRICS, "fit_s")}} for c, s in zip(mc, scored)])
+        entry = {"method": m, "folds": per_cell["fold"].nunique(), "seeds": per_cell["seed"].nunique()}
         by_fold = per_cell.groupby("fold").mean(numeric_only=True)  # a fold's score: the mean over its seeds
         by_seed = per_cell.groupby("seed").mean(numeric_only=True)  # a seed's headline: the mean over folds
         for metric in (*METRICS, "fit_s"):
@@ -256,7 +257,8 @@ def predicates_markdown(preds: pd.DataFrame, resolved: dict) -> str:
     pooled = _rates(preds.groupby(["method", "predicate"], sort=False)[["tp", "fp", "fn", "tn"]].sum().reset_index())
     lines = [f"# {resolved['dataset_name']}: predicate classifiers, {resolved['protocol']}", "",
              "Each predicate classifier's output (logit > 0) against the domain's value of the labelled state, on the "
-             "test frames where the state specifies the predicate, pooled over folds and seeds.", "",
+             "test frames where the state specifies the predicate, pooled over folds and seeds (frames: test frames "
+             "x seeds).", "",
              "| method | predicate | accuracy | precision | recall | frames |", "|---|---|---:|---:|---:|---:|"]
     for r in pooled.itertuples():
         lines.append(f"| {r.method} | {r.predicate} | {r.accuracy:.3f} | {r.precision:.3f} | {r.recall:.3f} | "
