@@ -42,13 +42,17 @@ def seeds_table(results: Path) -> str:
 
 
 def paired_table(results: Path) -> str:
-    lines = ["| method | kfold accuracy − Pred | kfold mean F1 − Pred | loto accuracy − Pred | loto mean F1 − Pred |",
-             "|---|---|---|---|---|"]
-    tables = {p: pd.read_csv(results / p / "paired.csv") for p in ("kfold", "loto")}
+    lines = ["| method | kfold accuracy − Pred | kfold mean F1 − Pred | loto accuracy − Pred | loto mean F1 − "
+             "Pred |", "|---|---|---|---|---|"]
+    tables = {p: pd.read_csv(results / p / "paired.csv") for p in ("kfold", "loto")
+              if (results / p / "paired.csv").exists()}
     for m in tables["kfold"].method.unique():
         cells = []
         for p in ("kfold", "loto"):
             for metric in ("accuracy", "mean_f1"):
+                if p not in tables:
+                    cells.append("")
+                    continue
                 r = tables[p][(tables[p].method == m) & (tables[p].metric == metric)]
                 if not len(r):
                     cells.append("")
