@@ -23,6 +23,7 @@ def test_ci_definition_file_and_splits_match_the_code():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(2400)  # 7 min here (40 runs recorded and embedded with the ImageNet backbone, 50 cells)
 def test_quick_benchmark_matches_the_expected_numbers(tmp_path):
     expected = json.loads(EXPECTED.read_text())
     assert set(expected["methods"]) >= {"Pred", "State", "Filter", "Manual"}
