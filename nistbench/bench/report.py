@@ -116,18 +116,21 @@ def resampled_scores(by_run: dict[str, np.ndarray], resamples: list) -> tuple[np
     return _scores_from_confusion(np.stack([sum(by_run[r] for r in drawn) for drawn in resamples]))
 
 
-def bootstrap(cells: list[dict], n_states: int, *, by_task: bool = False, n_boot: int = 1000, seed: int = 0) -> dict:
+def bootstrap(cells: list[dict], n_states: int, *, by_task: bool = False, n_boot: int = 1000, seed: int = 0,
+              resamples: list | None = None) -> dict:
     """95% percentile intervals of pooled accuracy and mean F1 over ``bootstrap_units`` resamples of the test
     runs: a drawn run brings its frames from every fold and seed that tested it (loto tests each run in 3
     folds)."""
     by_run = run_confusions(cells, n_states)
     tasks = {r: x["task"] for c in cells for r, x in c["runs"].items()}
-    acc, f1 = resampled_scores(by_run, bootstrap_units(tasks, by_task=by_task, n_boot=n_boot, seed=seed))
+    if resamples is None:
+        resamples = bootstrap_units(tasks, by_task=by_task, n_boot=n_boot, seed=seed)
+    acc, f1 = resampled_scores(by_run, resamples)
     return {"accuracy": tuple(np.percentile(acc, [2.5, 97.5])), "mean_f1": tuple(np.percentile(f1, [2.5, 97.5]))}
 
 
 def paired(cells_by_method: dict[str, list[dict]], n_states: int, *, reference: str = REFERENCE,
-           by_task: bool = False, n_boot: int = 1000, seed: int = 0) -> pd.DataFrame:
+           by_task: bool = False, n_boot: int = 1000, seed: int = 0, resamples: list | None = None) -> pd.DataFrame:
     """Each method's pooled accuracy and mean F1 minus the reference's, over the same bootstrap resamples of the
     test runs they share: the difference, its 95% interval, the two-sided bootstrap p-value (twice the smaller
     share of resampled differences on either side of 0, at most 1) and ``significant`` (the interval
@@ -136,7 +139,8 @@ def paired(cells_by_method: dict[str, list[dict]], n_states: int, *, reference: 
         return pd.DataFrame()
     confusions = {m: run_confusions(c, n_states) for m, c in cells_by_method.items()}
     tasks = {r: x["task"] for c in cells_by_method[reference] for r, x in c["runs"].items()}
-    resamples = bootstrap_units(tasks, by_task=by_task, n_boot=n_boot, seed=seed)
+    if resamples is None:
+        resamples = bootstrap_units(tasks, by_task=by_task, n_boot=n_boot, seed=seed)
     ref_point = _scores_from_confusion(sum(confusions[reference].values())[None])
     ref_boot = resampled_scores(confusions[reference], resamples)
     rows = []
@@ -192,6 +196,8 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
     cells = read_cells([p for p in cell_paths if p.exists()])
     methods = [m for m in resolved["methods"] if any(c["method"] == m for c in cells)]
     cells_by_method = {m: [c for c in cells if c["method"] == m] for m in methods}
+    # one set of bootstrap resamples of the test runs for every method's interval and the paired differences
+    resamples = bootstrap_units({r: x["task"] for c in cells for r, x in c["runs"].items()}, by_task=by_task)
     rows, per_state, confusion, summary, state_rows, reliability = [], {}, {}, [], [], {}
     for m, mc in cells_by_method.items():
         scored = [cell_scores(c, states) for c in mc]
@@ -208,7 +214,7 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
         y_true, y_pred, conf = (np.concatenate([r[k] for c in mc for r in c["runs"].values()])
                                 for k in ("true", "pred", "conf"))
         reliability[m] = calibration(conf, y_true == y_pred)
-        ci = bootstrap(mc, len(states), by_task=by_task)
+        ci = bootstrap(mc, len(states), resamples=resamples)
         # a fold is (fold, held-out task): loto numbers its folds 0-2 within each task
         per_cell = pd.DataFrame([{"fold": f"{c['fold']}-{c['task']}", "seed": c.get("seed", 0),
                                   **{k: s[k] for k in (*METRICS, "fit_s")}} for c, s in zip(mc, scored)])
@@ -229,7 +235,7 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
         summary.append(entry)
     tidy = pd.DataFrame(rows)
     summ = pd.DataFrame(summary)
-    pairs = paired(cells_by_method, len(states), by_task=by_task)
+    pairs = paired(cells_by_method, len(states), resamples=resamples)
     preds = predicate_scores(cells, domain.value_table(), list(domain.predicate_names))
     write_atomic(out / "results.csv", tidy.to_csv(index=False))
     write_atomic(out / "results.json", tidy.to_json(orient="records", indent=1))
