@@ -26,7 +26,7 @@ def viewer():
 
 
 def _move(viewer, labeler, frame: int) -> None:
-    viewer.set_frame(frame)
+    viewer.set_frame(frame, labeler.recording_id)
     deadline = time.monotonic() + 5
     while labeler.cursor() != frame and time.monotonic() < deadline:
         time.sleep(0.02)

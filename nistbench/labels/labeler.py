@@ -85,7 +85,7 @@ class Labeler:
         self.rec = self.viewer.recording(self.recording_id)
         stream_run(self.rec, run, table, self.domain, prelabel_states=pre.states, beliefs=pre.beliefs)
         send_labels(self.rec, self.session.states, self.offsets, 0, self.domain, prelabel=pre.states is not None)
-        self.viewer.set_frame(0)
+        self.viewer.set_frame(0, self.recording_id)
         seconds = time.perf_counter() - t0
         self.say(f"{run_id} ({self.index + 1}/{len(self.run_ids)}): {self.session.n_frames} frames, "
                  f"{len(self.session.boundaries()) + 1} segment(s); labels in {self.session.path}; ? for help")
@@ -156,7 +156,7 @@ class Labeler:
             if to is None:
                 self.say("no boundary " + ("after" if key == "n" else "before") + f" frame {frame}")
             else:
-                self.viewer.set_frame(to)
+                self.viewer.set_frame(to, self.recording_id)
                 self.say(f"frame {to}: boundary {s.states[to - 1]} -> {s.states[to]}")
         elif key == "c":
             self._next_uncertain(frame)
@@ -183,7 +183,7 @@ class Labeler:
         if not len(after):
             self.say(f"no uncertain frame after {frame}")
             return
-        self.viewer.set_frame(int(after[0]))
+        self.viewer.set_frame(int(after[0]), self.recording_id)
         self.say(f"frame {after[0]}: pre-label {self.pre.states[after[0]]} at "
                  f"{self.pre.beliefs[after[0]].max():.2f}")
 

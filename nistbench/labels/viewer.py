@@ -122,8 +122,28 @@ class Viewer:
             return int(np.argmin(np.abs(np.asarray(frame_offsets_ns) - rec.current_time)))
         return None
 
-    def set_frame(self, frame: int) -> None:
-        self.client.set_time(FRAME, sequence=int(frame), play_state="paused")
+    def shown(self, recording_id: str, *, timeout_s: float = 60.0):
+        """The viewer's store of ``recording_id`` once its ``frame`` timeline holds data.
+
+        A recording appears in the viewer's state as soon as its first message lands, before its timelines do;
+        this polls until the timeline has arrived, for ``timeout_s`` at most."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            state = self.client.get_state()
+            for rec in state.recordings:
+                if str(rec.store_id).endswith(f":{recording_id}") and any(
+                        t.name == FRAME and t.start is not None for t in rec.timelines):
+                    return rec
+            if time.monotonic() > deadline:
+                raise ViewerUnavailable(f"the Rerun viewer at {self.url} did not show recording {recording_id} "
+                                        f"within {timeout_s:.0f} s")
+            time.sleep(0.05)
+
+    def set_frame(self, frame: int, recording_id: str | None = None) -> None:
+        """Move the cursor to ``frame``: on ``recording_id`` once the viewer has its timelines, else on the
+        active recording."""
+        store = None if recording_id is None else self.shown(recording_id).store_id
+        self.client.set_time(FRAME, sequence=int(frame), play_state="paused", recording=store)
 
     def screenshot(self, path: str | Path) -> Path:
         self.client.save_screenshot(str(path))
