@@ -7,10 +7,11 @@ from pathlib import Path
 
 import pandas as pd
 
+from nistbench.atomic import write_parquet_atomic
 from nistbench.dataset import Dataset, frames
-from nistbench.dataset.manifest import write_parquet_atomic
 from nistbench.errors import DatasetError
 from nistbench.progress import track
+
 
 def export_parquet(dataset: Dataset, out: Path, *, images: bool = True, progress: bool = False) -> list[Path]:
     """Write ``out/<stream>.parquet`` (all runs, with a ``run_id`` column), ``frames.parquet`` and

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nistbench import __version__
+from nistbench import __version__, store
 from nistbench.atomic import write_atomic
 from nistbench.bench import splits as sp
 from nistbench.errors import NistbenchError
@@ -149,16 +149,13 @@ def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
     resolved = {"format": FORMAT, "nistbench": __version__, **asdict(config), "methods": list(config.methods),
                 "dataset_name": ds.name, "splits_file": str(path), "backbone_fingerprint": backbone.fingerprint,
                 "runs": {r: c for r, c in zip(ds.manifest["run_id"], ds.manifest["content_key"])},
-                "labels_digest": hashlib.sha256(pd.util.hash_pandas_object(
-                    table[["run_id", "frame", "label"]].astype(str), index=False).values.tobytes()).hexdigest()[:16],
+                "labels_digest": store.key(table[["run_id", "frame", "label"]].astype(str)),
                 "parameters": {m: _parameters(m, config) for m in config.methods},
                 "missing_training_states": missing}
     base = {k: v for k, v in resolved.items() if k not in ("methods", "nistbench", "parameters", "params", "dataset",
                                                           "labels_root", "splits", "splits_file", "seed", "seeds")}
-    base["code"] = _code_digest()  # a changed estimator or harness recomputes its cells
-    keys = {m: hashlib.sha256(json.dumps({**base, "method": m, "parameters": resolved["parameters"][m]},
-                                         sort_keys=True, default=str).encode()).hexdigest()[:16]
-            for m in config.methods}
+    base["code"] = _code_digest(config.methods)  # a changed estimator or harness recomputes its cells
+    keys = {m: store.key({**base, "method": m, "parameters": resolved["parameters"][m]}) for m in config.methods}
     return Prepared(config, table, split["folds"], keys, {**resolved, "keys": keys, "folds": split["folds"]})
 
 
@@ -174,18 +171,17 @@ def _check_pretraining(backbone, config: EvalConfig, folds: list[dict]) -> None:
                         f"imagenet-mobilenetv2 (the default) or a checkpoint pretrained without those tasks")
 
 
-def _code_digest() -> str:
-    """A hash of the source of everything a cell's result depends on (estimators, features, the frames table, the
-    harness)."""
-    from nistbench.workers import source_digest
+def _code_digest(methods) -> str:
+    """The digest of the code a cell's result depends on: the harness and the methods' estimators (with
+    everything they import: features, the frames table, the domain)."""
+    from nistbench.estimation.base import REGISTRY, resolve_method
 
-    return source_digest("estimation", "bench/evaluate.py", "domain.py", "dataset/frames.py", "domains")
+    return store.code_digest(__name__, *sorted({REGISTRY[resolve_method(m)].__module__ for m in methods}))
 
 
 def cell_key(prep: Prepared, method: str, fold: dict, seed: int) -> str:
     """The key of one cell: its method's configuration, the fold's run ids and the training seed."""
-    return hashlib.sha256((prep.keys[method] + json.dumps(fold, sort_keys=True) + f"|seed{seed}").encode()
-                          ).hexdigest()[:16]
+    return store.key(prep.keys[method], fold, seed)
 
 
 def _parameters(method: str, config: EvalConfig) -> dict:

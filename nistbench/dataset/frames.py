@@ -14,20 +14,18 @@ ground truth, and ``label`` where labels were given.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Mapping
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from nistbench.dataset.manifest import Dataset, write_parquet_atomic
+from nistbench import store
+from nistbench.atomic import write_parquet_atomic
+from nistbench.dataset.manifest import Dataset
 from nistbench.progress import track
 from nistbench.recording import Run, read_run
-
-FRAMES_VERSION = 1  # bump when the table's definition changes: it invalidates every cache
+from nistbench.workers import process_pool
 
 SIGNALS: dict[str, tuple[str, ...]] = {
     "pose": ("x_m", "y_m", "z_m"),
@@ -155,15 +153,11 @@ def _one(path: str, cache_path: str | None = None) -> pd.DataFrame:
 
 
 def _cache_key(dataset: Dataset, labels: Mapping[str, pd.DataFrame] | None) -> str:
-    parts = {
-        "version": FRAMES_VERSION,
+    return store.key({
+        "code": store.code_digest(__name__),  # the table's definition: a change rebuilds every cache
         "runs": sorted(zip(dataset.manifest["run_id"], dataset.manifest["content_key"])),
-        "labels": None if labels is None else {
-            run_id: hashlib.sha256(pd.util.hash_pandas_object(df, index=False).values.tobytes()).hexdigest()
-            for run_id, df in sorted(labels.items())
-        },
-    }
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:24]
+        "labels": None if labels is None else dict(labels),
+    }, length=24)
 
 
 def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] | None = None, cache: bool = True,
@@ -182,10 +176,11 @@ def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] 
         return pd.read_parquet(cache_path)
     paths = [str(dataset.root / rel) for rel in dataset.manifest["path"]]
     runs_dir = cache_path.parent / "runs"
-    run_caches = [str(runs_dir / f"{run_id}-{content}-v{FRAMES_VERSION}.parquet") if cache else None
+    code = store.code_digest(__name__)
+    run_caches = [str(runs_dir / f"{run_id}-{store.key(content, code)}.parquet") if cache else None
                   for run_id, content in zip(dataset.run_ids, dataset.manifest["content_key"])]
     if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        with process_pool(jobs) as pool:
             parts = list(track(pool.map(_one, paths, run_caches), "frames table", total=len(paths),
                                enabled=progress))
     else:

@@ -7,12 +7,12 @@ and never needed by hand. Path names are constants here, so every module agrees 
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
+from nistbench.atomic import write_parquet_atomic
 from nistbench.errors import DatasetError
 from nistbench.progress import track
 from nistbench.recording import Run, read_run
@@ -23,19 +23,6 @@ MANIFEST_FILE = "manifest.parquet"
 CACHE_DIR = ".cache"
 MANIFEST_COLUMNS = ("run_id", "task", "source", "outcome", "seed", "duration_s", "frames", "start_time_ns",
                     "path", "size_bytes", "mtime_ns", "content_key", "format_version")
-
-
-def write_parquet_atomic(df: pd.DataFrame, path: Path) -> None:
-    """Write ``df`` to ``path`` through a temp file and a rename, so readers never see half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        df.to_parquet(tmp, index=False)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _row(root: Path, path: Path) -> dict:
@@ -132,4 +119,4 @@ def run_path(root: str | Path, run_id: str) -> Path:
     return Path(root) / RUNS_DIR / f"{run_id}.mcap"
 
 
-__all__ = ["Dataset", "build_manifest", "run_path", "write_parquet_atomic"]
+__all__ = ["Dataset", "build_manifest", "run_path"]

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from nistbench import store
 from nistbench.dataset.manifest import Dataset
 from nistbench.estimation.backbone import Backbone, _torch, load_backbone
 from nistbench.estimation.base import EstimatorError
@@ -75,7 +76,8 @@ def run_embeddings(dataset: Dataset, run_id: str, backbone: Backbone, views: int
     from nistbench.recording import read_run
 
     content = dataset.manifest.set_index("run_id").loc[run_id, "content_key"]
-    path = dataset.cache_dir() / "embeddings" / backbone.fingerprint / f"{run_id}-{content}-views{views}.npy"
+    key = store.key(content, views, AUGMENT_STRENGTH, list(AUGMENT_CROP), store.code_digest(__name__))
+    path = dataset.cache_dir() / "embeddings" / backbone.fingerprint / f"{run_id}-{key}-views{views}.npy"
     if path.exists():
         return np.load(path)
     run = read_run(dataset.path(run_id), streams=("image",))

@@ -23,13 +23,13 @@ contact height, no derived quantity: what to compute from them is the encoder's 
 
 from __future__ import annotations
 
-import hashlib
 from collections import deque
 from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
 
+from nistbench import store
 from nistbench.estimation.base import EstimatorError
 
 NAMES = ("fx", "fy", "fz", "force_norm", "torque_norm", "vz", "lateral_speed", "drop_since_contact",
@@ -81,26 +81,23 @@ class MFFeatures:
                          float(self.z_hist[-1] - self.z_hist[0]), float(self.contact is not None)])
 
 
-_MEMO: dict[tuple, np.ndarray] = {}  # features of runs seen in this process, keyed by their inputs' bytes
-_MEMO_SIZE = 4096
+FEATURES = store.Memo(4096)  # features of runs seen in this process, by their inputs' content and the settings
 
 
 def run_features(run_frames: pd.DataFrame, **params) -> np.ndarray:
     """(T, len(NAMES)) features of one run's frames, in frame order. A benchmark computes the same runs'
-    features for every method and fold: they are memoized per process, keyed by the inputs' content."""
+    features for every method and fold: they are reused within a process (``FEATURES``), as a private copy."""
     missing = [c for c in _INPUTS if c not in run_frames]
     if missing:
         raise EstimatorError(f"motion/force features need the frames table's {missing[0]!r} column")
     run = run_frames.sort_values("frame") if "frame" in run_frames else run_frames
     x = run[list(_INPUTS)].to_numpy(np.float64)  # only the inputs: a table may hold hundreds of image columns
-    key = (tuple(sorted(params.items())), hashlib.blake2b(x.tobytes(), digest_size=16).digest(), x.shape)
-    if key not in _MEMO:
+
+    def compute() -> np.ndarray:
         f = MFFeatures(**params)
-        _MEMO[key] = np.array([f.step(dict(zip(_INPUTS, row))) for row in x]).reshape(len(x), len(NAMES))
-        _MEMO[key].flags.writeable = False
-        if len(_MEMO) > _MEMO_SIZE:
-            _MEMO.pop(next(iter(_MEMO)))
-    return _MEMO[key]
+        return np.array([f.step(dict(zip(_INPUTS, row))) for row in x]).reshape(len(x), len(NAMES))
+
+    return FEATURES(store.key(x, params), compute)
 
 
 def table_features(frames: pd.DataFrame, **params) -> tuple[np.ndarray, pd.DataFrame]:

@@ -24,13 +24,12 @@ The fitted mixtures are flattened into (A, P, S, K) arrays, so a frame costs a f
 
 from __future__ import annotations
 
-import copy
-import hashlib
-
 import numpy as np
 from sklearn.mixture import GaussianMixture
 
-_MEMO: dict[tuple, Gaussian1D] = {}
+from nistbench import store
+
+MIXTURES = store.Memo(20_000)  # fitted 1-d mixtures by the content of their data and settings
 OUTLIER_RANGE = 100.0  # logits: the width of the outlier component's uniform density
 TRANSFORMS = ("logit", "log", "prob")
 
@@ -81,19 +80,19 @@ class GMMObservationModel:
         self.outlier_range = outlier_range
 
     def _gmm(self, h: np.ndarray) -> Gaussian1D:
-        """One mixture; memoized per process by the logits' content and the settings (Pred and its ablations
-        fit the same mixtures on the same validation frames in a benchmark fold)."""
+        """One mixture, as its own object (fallbacks are told apart by identity). Pred and its ablations fit the
+        same mixtures on the same validation frames in a benchmark fold: a fit is reused within a process
+        (``MIXTURES``, keyed by the data's content and the settings), as a private copy."""
         h = np.ascontiguousarray(h, dtype=float)
         k = int(max(1, min(self.n_components, len(h) // self.min_samples)))
         if np.ptp(h) < 1e-9:  # a constant logit (a predicate seen with one value only): one component
             k = 1
-        key = (hashlib.blake2b(h.tobytes(), digest_size=16).digest(), k, self.reg_covar, self.random_state)
-        if key not in _MEMO:
+
+        def fit() -> Gaussian1D:
             gmm = GaussianMixture(n_components=k, reg_covar=self.reg_covar, random_state=self.random_state)
-            _MEMO[key] = Gaussian1D(gmm.fit(h.reshape(-1, 1)))
-            if len(_MEMO) > 20_000:
-                _MEMO.pop(next(iter(_MEMO)))
-        return copy.copy(_MEMO[key])  # its own object: fallbacks are told apart by identity
+            return Gaussian1D(gmm.fit(h.reshape(-1, 1)))
+
+        return MIXTURES(store.key(h, k, self.reg_covar, self.random_state), fit)
 
     def fit(self, logits: np.ndarray, states: np.ndarray, actions: np.ndarray, n_states: int,
             n_actions: int, *, prior: GMMObservationModel | None = None) -> GMMObservationModel:

@@ -18,20 +18,11 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
+from nistbench import store
 from nistbench.estimation.base import EstimatorError
 
-_MEMO: dict[bytes, dict] = {}
+FITS = store.Memo(64)  # fitted classifiers by the content of their inputs and settings
 CONSTANT_LOGIT = 5.0  # logit of a predicate seen with one value only (probability 0.993)
-
-
-def _digest(*parts) -> bytes:
-    import hashlib
-
-    h = hashlib.blake2b(digest_size=16)
-    for p in parts:
-        h.update(np.ascontiguousarray(p).tobytes() if isinstance(p, np.ndarray) else str(p).encode())
-        h.update(b"|")
-    return h.digest()
 
 
 def state_balanced_weights(states: np.ndarray, n_states: int) -> np.ndarray:
@@ -55,19 +46,14 @@ class PredicateClassifiers:
     def fit(self, x: np.ndarray, states: np.ndarray, table: np.ndarray, names: list[str]) -> PredicateClassifiers:
         """``table``: (S, P) domain values (1, 0, NaN unspecified) of these predicates; ``states``: (T,) indices.
 
-        Pred and its ablations fit the same classifiers on the same frames in a benchmark fold: fits are
-        memoized per process, keyed by the inputs' content and the settings."""
-        key = _digest(x, states, table, repr((names, self.C, self.max_iter)))
-        if key in _MEMO:
-            vars(self).update(_MEMO[key])
-            return self
-        self._fit(x, states, table, names)
-        _MEMO[key] = {k: v for k, v in vars(self).items() if k.endswith("_")}
-        if len(_MEMO) > 64:
-            _MEMO.pop(next(iter(_MEMO)))
+        Pred and its ablations fit the same classifiers on the same frames in a benchmark fold: a fit is
+        reused within a process (``FITS``, keyed by the inputs' content and the settings), as a private copy."""
+        key = store.key(x, states, table, list(names), {"C": self.C, "max_iter": self.max_iter})
+        fitted = FITS(key, lambda: self._fit(x, states, table, names))
+        vars(self).update(fitted)
         return self
 
-    def _fit(self, x: np.ndarray, states: np.ndarray, table: np.ndarray, names: list[str]) -> None:
+    def _fit(self, x: np.ndarray, states: np.ndarray, table: np.ndarray, names: list[str]) -> dict:
         weight = state_balanced_weights(states, table.shape[0])
         self.pipelines_, self.n_train_, self.constant_ = [], {}, []
         w, b = [], []
@@ -94,6 +80,7 @@ class PredicateClassifiers:
             self.pipelines_.append(clf)
             self.n_train_[name] = int(mask.sum())
         self.w_, self.b_ = np.array(w).reshape(len(names), x.shape[1]), np.array(b)
+        return {k: v for k, v in vars(self).items() if k.endswith("_")}
 
     def fine_tune(self, x: np.ndarray, states: np.ndarray, table: np.ndarray, names: list[str]) -> PredicateClassifiers:
         """A copy adapted to new frames. Each predicate's regression is refitted on them with its L2 penalty

@@ -23,7 +23,6 @@ estimators, the simulator and this package); a changed input redoes what it touc
 from __future__ import annotations
 
 import concurrent.futures as cf
-import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -32,11 +31,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nistbench import __version__
+from nistbench import __version__, store
 from nistbench.atomic import write_atomic
 from nistbench.errors import NistbenchError
 from nistbench.online.trial import MANUAL, ORACLE
-from nistbench.workers import ignore_sigint, process_pool, source_digest
+from nistbench.workers import ignore_sigint, process_pool
 
 PAPER_TASKS = ("dsub", "usb", "rj45")
 PAPER_METHODS = ("Pred", "State", "Filter", "Manual")
@@ -100,12 +99,21 @@ def trial_id(task: str, method: str, k: int) -> str:
     return f"{task}-{method.lower()}-{k:02d}"
 
 
-MODEL_SOURCE = ("estimation", "dataset/frames.py", "domain.py", "domains")  # a model depends on these
-TRIAL_SOURCE = (*MODEL_SOURCE, "sim", "recording", "online/trial.py", "online/state_machine.py")  # and a trial
+def model_code(methods) -> str:
+    """The digest of the code a fitted model depends on: its estimator and the training frames' making."""
+    from nistbench.estimation.base import REGISTRY, resolve_method
+
+    return store.code_digest("nistbench.estimation.fitting",
+                             *sorted({REGISTRY[resolve_method(m)].__module__ for m in methods}))
+
+
+def trial_code() -> str:
+    """The digest of the code a trial depends on besides its model's: the simulator and the closed loop."""
+    return store.code_digest("nistbench.online.trial", "nistbench.sim.run")
 
 
 def _key(*parts) -> str:
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return store.key(*parts)
 
 
 # --- the plan -------------------------------------------------------------------------------------------------
@@ -148,12 +156,11 @@ def plan(config: OnlineConfig, out: str | Path) -> Plan:
     sim = definition.sim.to_dict()
     runs = dict(zip(ds.manifest["run_id"], ds.manifest["content_key"]))
     labels = _labels_digest(config, ds.name) if config.learned else None
-    base_key = _key(FORMAT, sim, config.time_limit_s, config.confirm_frames, source_digest(*TRIAL_SOURCE))
-    model_base = _key(FORMAT, source_digest(*MODEL_SOURCE))
+    base_key = _key(FORMAT, sim, config.time_limit_s, config.confirm_frames, trial_code())
     models, trials = [], []
     for task in config.tasks:
         for method in config.learned:
-            key = _key(model_base, runs, labels, config.backbone, config.views, config.val_fraction,
+            key = _key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views, config.val_fraction,
                        config.params.get(method, {}), task, method)
             models.append({"task": task, "method": method, "key": key,
                            "path": str(out / "models" / task / f"{method}.pkl")})
@@ -174,10 +181,8 @@ def _labels_digest(config: OnlineConfig, dataset_name: str) -> str:
     """A hash of the label set's files (a relabelled run retrains the models)."""
     from nistbench.labels.labelset import label_folder
 
-    h = hashlib.sha256(str(config.labels).encode())
-    for path in sorted(label_folder(config.labels, dataset_name, config.labels_root).glob("*.yaml")):
-        h.update(path.name.encode() + path.read_bytes())
-    return h.hexdigest()[:16]
+    files = sorted(label_folder(config.labels, dataset_name, config.labels_root).glob("*.yaml"))
+    return store.key(str(config.labels), [(p.name, p.read_bytes()) for p in files])
 
 
 # --- training ----------------------------------------------------------------------------------------------------

@@ -8,11 +8,10 @@ new file (temp file + rename); the damaged original is never modified.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from nistbench.atomic import atomic_file
 from nistbench.errors import ImageDecodeError, RecordingError
 from nistbench.recording.reader import Run, decode
 from nistbench.recording.scan import Problem, Scan, Tolerant, scan_file
@@ -104,45 +103,37 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
         raise RecordingError("--out must be a file in an existing folder", path=target)
     _restore_lost_channels(scan)
 
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     counts: dict[str, int] = {}
-    try:
-        with os.fdopen(fd, "wb") as f:
-            writer = start_writer(f, profile=scan.header.profile or PROFILE, note=" (recovered)")
-            # in id order, so a recovered nistbench file keeps channel ids 1..7 (see _restore_lost_channels)
-            schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data)
-                          for sid, s in sorted(scan.schemas.items())}
-            channel_ids = {}
-            for cid, c in sorted(scan.channels.items()):
-                if c.schema_id != 0 and c.schema_id not in schema_ids:
-                    continue  # its schema was lost: the channel cannot be decoded
-                channel_ids[cid] = writer.register_channel(c.topic, c.message_encoding,
-                                                           schema_ids.get(c.schema_id, 0), c.metadata)
-            for m in scan.metadata:
-                writer.add_metadata(m.name, m.metadata)
-            for a in scan.attachments:
-                writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-            messages = sorted(
-                ((m.log_time, cid, k, m) for cid, ms in scan.messages.items() if cid in channel_ids
-                 for k, m in enumerate(ms)),
-                key=lambda item: item[:3],
-            )
-            for _, cid, _, m in messages:
-                writer.add_message(channel_ids[cid], m.log_time, m.data, m.publish_time, m.sequence)
-                topic = scan.channels[cid].topic
-                counts[topic] = counts.get(topic, 0) + 1
-            writer.add_metadata("recovery", {
-                "source": path.name,
-                "complete": str(scan.complete).lower(),
-                "chunks_kept": str(scan.chunks - scan.chunks_skipped),
-                "chunks_skipped": str(scan.chunks_skipped),
-                "problems": "; ".join(p.message for p in scan.problems),
-            })
-            writer.finish()
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(target) as f:
+        writer = start_writer(f, profile=scan.header.profile or PROFILE, note=" (recovered)")
+        # in id order, so a recovered nistbench file keeps channel ids 1..7 (see _restore_lost_channels)
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data)
+                      for sid, s in sorted(scan.schemas.items())}
+        channel_ids = {}
+        for cid, c in sorted(scan.channels.items()):
+            if c.schema_id != 0 and c.schema_id not in schema_ids:
+                continue  # its schema was lost: the channel cannot be decoded
+            channel_ids[cid] = writer.register_channel(c.topic, c.message_encoding,
+                                                       schema_ids.get(c.schema_id, 0), c.metadata)
+        for m in scan.metadata:
+            writer.add_metadata(m.name, m.metadata)
+        for a in scan.attachments:
+            writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        messages = sorted(
+            ((m.log_time, cid, k, m) for cid, ms in scan.messages.items() if cid in channel_ids
+             for k, m in enumerate(ms)),
+            key=lambda item: item[:3],
+        )
+        for _, cid, _, m in messages:
+            writer.add_message(channel_ids[cid], m.log_time, m.data, m.publish_time, m.sequence)
+            topic = scan.channels[cid].topic
+            counts[topic] = counts.get(topic, 0) + 1
+        writer.add_metadata("recovery", {
+            "source": path.name,
+            "complete": str(scan.complete).lower(),
+            "chunks_kept": str(scan.chunks - scan.chunks_skipped),
+            "chunks_skipped": str(scan.chunks_skipped),
+            "problems": "; ".join(p.message for p in scan.problems),
+        })
+        writer.finish()
     return Recovery(path, target, counts, scan.chunks - scan.chunks_skipped, scan.chunks_skipped, scan.problems)
