@@ -1,26 +1,36 @@
-"""The ``nistbench`` command line. Each command parses its options and calls one library function."""
+"""The ``nistbench`` command line. Each command parses its options and calls one library function.
+
+Every command runs inside :meth:`_Handled.invoke`, the root group's: a :class:`NistbenchError` is one line on
+stderr and exit 2, Ctrl-C is one line (``interrupted``, plus what the command kept) and exit 130, anything else
+is a bug and keeps its traceback. Warnings are ``logging`` records of the ``nistbench`` loggers, rendered on stderr.
+"""
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
-from contextlib import contextmanager
+from contextvars import ContextVar
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.highlighter import NullHighlighter
+from rich.logging import RichHandler
 from rich.table import Table
+from rich.text import Text
+from typer.core import TyperGroup
 
 from nistbench import __version__
-from nistbench.errors import NistbenchError
+from nistbench.errors import FormatError, NistbenchError
 
-app = typer.Typer(help="Symbolic state estimation for contact-rich robot insertion (NIST ATB1).",
-                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+log = logging.getLogger(__name__)
 _WIDTH = None if sys.stdout.isatty() else 140  # rich would wrap piped output at 80 columns
 out = Console(width=_WIDTH)
 err = Console(stderr=True, width=None if sys.stderr.isatty() else 160)
+_kept: ContextVar[str | None] = ContextVar("nistbench_kept_on_interrupt", default=None)
 
 
 def _fail(exc: NistbenchError) -> None:
@@ -28,16 +38,46 @@ def _fail(exc: NistbenchError) -> None:
     raise typer.Exit(2)
 
 
-@contextmanager
-def _handled(interrupted: str):
-    """A command's library call: bad input is one error line (exit 2); Ctrl-C says what was kept (exit 130)."""
-    try:
-        yield
-    except NistbenchError as exc:
-        _fail(exc)
-    except KeyboardInterrupt:
-        err.print(f"interrupted: {interrupted}", highlight=False)
-        raise typer.Exit(130) from None
+def _on_interrupt(kept: str) -> None:
+    """What the running command has kept if Ctrl-C stops it now (printed after ``interrupted:``)."""
+    _kept.set(kept)
+
+
+class _LineHandler(RichHandler):
+    """Each record as one ``warning: message`` line, like the CLI's ``error:`` lines (no padded columns)."""
+
+    def render(self, *, record, traceback, message_renderable):
+        level = record.levelname.lower()
+        return Text.assemble((f"{level}:", f"logging.level.{level}"), " ", message_renderable)
+
+
+def _log_to_stderr() -> None:
+    """The one handler of the ``nistbench`` loggers: warnings (and worse) rendered by rich on stderr. Idempotent."""
+    package = logging.getLogger("nistbench")
+    if not any(isinstance(h, _LineHandler) for h in package.handlers):
+        package.addHandler(_LineHandler(console=err, level=logging.WARNING, highlighter=NullHighlighter()))
+
+
+class _Handled(TyperGroup):
+    """The root group: every command, nested ones too, runs inside its ``invoke``, so none can miss the handling."""
+
+    def invoke(self, ctx):
+        _log_to_stderr()
+        token = _kept.set(None)
+        try:
+            return super().invoke(ctx)
+        except NistbenchError as exc:
+            _fail(exc)
+        except KeyboardInterrupt:
+            kept = _kept.get()
+            err.print(f"interrupted: {kept}" if kept else "interrupted", highlight=False, soft_wrap=True)
+            raise typer.Exit(130) from None
+        finally:
+            _kept.reset(token)
+
+
+app = typer.Typer(cls=_Handled, help="Symbolic state estimation for contact-rich robot insertion (NIST ATB1).",
+                  no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 
 
 def _version(value: bool) -> None:
@@ -83,24 +123,23 @@ def record(
     """Record runs into a dataset: simulated insertions (default) or the scripted stand-in."""
     from nistbench.dataset import Dataset
 
-    with _handled(f"finished runs in {out_dir} are kept; the same command resumes"):
-        if source is Source.scripted:
-            from nistbench.sources.scripted import record_dataset
+    _on_interrupt(f"finished runs in {out_dir} are kept; the same command resumes")
+    if source is Source.scripted:
+        from nistbench.sources.scripted import record_dataset
 
-            sim_only = {"--definition": definition, "--tasks": tasks, "--runs-per-task": runs_per_task,
-                        "--image-px": image_px, "--image-rate": image_rate, "--signal-rate": signal_rate,
-                        "--quick": quick or None, "--jobs": jobs if jobs != 1 else None}
-            given = [name for name, value in sim_only.items() if value is not None]
-            if given:
-                raise NistbenchError(f"{', '.join(given)} apply to --source sim only")
+        sim_only = {"--definition": definition, "--tasks": tasks, "--runs-per-task": runs_per_task,
+                    "--image-px": image_px, "--image-rate": image_rate, "--signal-rate": signal_rate,
+                    "--quick": quick or None, "--jobs": jobs if jobs != 1 else None}
+        given = [name for name, value in sim_only.items() if value is not None]
+        if given:
+            raise NistbenchError(f"{', '.join(given)} apply to --source sim only")
 
-            written, skipped = record_dataset(out_dir, runs=runs, seed=seed or 0, overwrite=overwrite,
-                                              progress=True)
-            dataset = Dataset.open(out_dir)
-            out.print(f"wrote {written} run(s), kept {skipped} existing, in {out_dir} ({len(dataset.run_ids)} runs)")
-            return
-        _record_sim(out_dir, definition, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
-                    seed, overwrite)
+        written, skipped = record_dataset(out_dir, runs=runs, seed=seed or 0, overwrite=overwrite, progress=True)
+        dataset = Dataset.open(out_dir)
+        out.print(f"wrote {written} run(s), kept {skipped} existing, in {out_dir} ({len(dataset.run_ids)} runs)")
+        return
+    _record_sim(out_dir, definition, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
+                seed, overwrite)
 
 
 def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
@@ -133,8 +172,8 @@ def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_
     out.print(table)
     jumps = sum(r["truth_jumps"] for r in summary.written)
     if jumps:
-        err.print(f"[yellow]warning:[/] {jumps} ground-truth transition(s) the domain does not allow "
-                  f"(see docs/simulator.md, ground truth)", highlight=False)
+        log.warning("%d ground-truth transition(s) the domain does not allow (see docs/simulator.md, ground truth)",
+                    jumps)
     wall = sum(r["wall_s"] for r in summary.written)
     sim_s = sum(r["duration_s"] for r in summary.written)
     speed = f", {sim_s / wall:.1f} simulated s per worker-second" if wall > 0 else ""
@@ -144,20 +183,24 @@ def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_
 
 @app.command()
 def info(path: Annotated[Path, typer.Argument(help="A run (.mcap) or a dataset folder.")]) -> None:
-    """Channels, rates, duration, frames, task and outcome of a run, or a dataset's runs."""
-    try:
-        if path.is_dir():
-            _dataset_info(path)
-        else:
-            _run_info(path)
-    except NistbenchError as exc:
-        _fail(exc)
+    """Channels, rates, duration, frames, task and outcome of a run, or a dataset's runs; exit 2 if a run's
+    channels, schemas or format version are not v1 (`nistbench doctor` checks the content)."""
+    if path.is_dir():
+        _dataset_info(path)
+    else:
+        _run_info(path)
 
 
 def _run_info(path: Path) -> None:
-    from nistbench.recording.summary import summarize
+    from nistbench.recording.summary import format_problems, summarize
 
-    s = summarize(path)
+    doctor_hint = f"run `nistbench doctor {path}` for the content checks"
+    try:
+        s = summarize(path)
+    except FormatError as exc:  # the metadata (format version among it): nothing to show
+        if "nistbench doctor" in exc.message:
+            raise
+        raise FormatError(f"{exc.message}; {doctor_hint}", path=exc.path) from None
     i = s.info
     out.print(f"[bold]{path}[/]  run [cyan]{i.run_id}[/]  task [cyan]{i.task}[/]  source {i.source}  "
               f"seed {i.seed}  outcome [bold]{i.outcome}[/]")
@@ -172,6 +215,9 @@ def _run_info(path: Path) -> None:
         rate = f"{(c.messages - 1) / s.duration_s:.1f}" if c.messages > 1 and s.duration_s > 0 else "-"
         table.add_row(c.topic, c.schema, str(c.messages), rate)
     out.print(table)
+    problems = format_problems(s)
+    if problems:
+        raise FormatError(f"{'; '.join(problems)}; {doctor_hint}", path=path)
 
 
 def _mm(dims: tuple[float, ...]) -> str:
@@ -203,19 +249,16 @@ def doctor(
     """Check a recording end to end (CRCs, channels, timestamps, values, images); exit 2 if anything is wrong."""
     from nistbench.recording import doctor as doc
 
-    try:
-        if recover:
-            r = doc.recover(path, out_path, overwrite=overwrite)
-            for p in r.problems:
-                err.print(f"[yellow]{path}:[/] {p.message}", highlight=False, soft_wrap=True)
-            total = sum(r.messages.values())
-            out.print(f"recovered {total} messages ({r.chunks_kept} chunks kept, {r.chunks_skipped} skipped) "
-                      f"-> {r.target}")
-            report = doc.check(r.target)
-        else:
-            report = doc.check(path)
-    except NistbenchError as exc:
-        _fail(exc)
+    if recover:
+        r = doc.recover(path, out_path, overwrite=overwrite)
+        for p in r.problems:
+            log.warning("%s: %s", path, p.message)
+        total = sum(r.messages.values())
+        out.print(f"recovered {total} messages ({r.chunks_kept} chunks kept, {r.chunks_skipped} skipped) "
+                  f"-> {r.target}")
+        report = doc.check(r.target)
+    else:
+        report = doc.check(path)
     if report.ok:
         run = report.run
         out.print(f"[green]ok[/] {report.path}: run {run.run_id}, {run.duration_s:.2f} s, "
@@ -242,12 +285,9 @@ def export(
     from nistbench.dataset import Dataset
     from nistbench.export import export_parquet
 
-    try:
-        ds = Dataset.open(dataset, progress=True)
-        target = out_dir or dataset / "export" / to.value
-        written = export_parquet(ds, target, images=images, progress=True)
-    except NistbenchError as exc:
-        _fail(exc)
+    ds = Dataset.open(dataset, progress=True)
+    target = out_dir or dataset / "export" / to.value
+    written = export_parquet(ds, target, images=images, progress=True)
     for p in written:
         out.print(f"wrote {p}")
 
@@ -264,20 +304,17 @@ def splits(
     from nistbench.bench import splits as sp
     from nistbench.dataset import Dataset
 
-    try:
-        ds = Dataset.open(dataset)
-        target = out_dir or Path("labels") / "splits" / ds.name
-        existing = [target / f"{p}.json" for p in sp.PROTOCOLS if (target / f"{p}.json").exists()]
-        if existing and not overwrite:
-            raise NistbenchError(f"{existing[0]} exists (published splits are not replaced silently); pass "
-                                 f"--overwrite to replace it")
-        m = ds.manifest
-        made = {p: sp.make(p, m["run_id"].tolist(), m["task"].tolist(), seed=seed) for p in sp.PROTOCOLS}
-        for protocol, folds in made.items():  # both are built before either is written
-            path = sp.write(target / f"{protocol}.json", ds.name, protocol, folds, seed=seed)
-            out.print(f"wrote {path} ({len(folds)} folds)")
-    except NistbenchError as exc:
-        _fail(exc)
+    ds = Dataset.open(dataset)
+    target = out_dir or Path("labels") / "splits" / ds.name
+    existing = [target / f"{p}.json" for p in sp.PROTOCOLS if (target / f"{p}.json").exists()]
+    if existing and not overwrite:
+        raise NistbenchError(f"{existing[0]} exists (published splits are not replaced silently); pass "
+                             f"--overwrite to replace it")
+    m = ds.manifest
+    made = {p: sp.make(p, m["run_id"].tolist(), m["task"].tolist(), seed=seed) for p in sp.PROTOCOLS}
+    for protocol, folds in made.items():  # both are built before either is written
+        path = sp.write(target / f"{protocol}.json", ds.name, protocol, folds, seed=seed)
+        out.print(f"wrote {path} ({len(folds)} folds)")
 
 
 _ROOT = typer.Option("--root", help="Folder holding label sets as ROOT/<dataset>/<annotator>/.")
@@ -303,14 +340,11 @@ def fit(
     from nistbench.estimation.base import resolve_method
     from nistbench.estimation.fitting import fit_method
 
-    try:
-        ds = Dataset.open(dataset)
-        name = resolve_method(method)
-        r = fit_method(ds, name, labels=labels, backbone=backbone, val_fraction=val_fraction, seed=seed,
-                       progress=True, annotator_root=root)
-        path = r.estimator.save(out_path or Path("models") / ds.name / f"{name}.pkl")
-    except NistbenchError as exc:
-        _fail(exc)
+    ds = Dataset.open(dataset)
+    name = resolve_method(method)
+    r = fit_method(ds, name, labels=labels, backbone=backbone, val_fraction=val_fraction, seed=seed,
+                   progress=True, annotator_root=root)
+    path = r.estimator.save(out_path or Path("models") / ds.name / f"{name}.pkl")
     out.print(f"{name} fitted on {len(r.train_runs)} runs in {r.seconds:.1f} s; on the {len(r.val_runs)} "
               f"validation runs: accuracy {r.scores['accuracy']:.3f}, mean F1 {r.scores['mean_f1']:.3f} "
               f"(optimistic: they took part in fitting; `nistbench eval` scores held-out runs)")
@@ -342,12 +376,12 @@ def eval_(
     configuration."""
     from nistbench.bench.evaluate import EvalConfig, evaluate
 
-    with _handled("finished cells are kept; run the same command again to resume"):
-        config = EvalConfig(dataset=str(dataset), protocol=protocol,
-                            methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods else (),
-                            labels=labels, labels_root=str(root), splits=str(splits_file) if splits_file else None,
-                            backbone=backbone, seeds=seeds)
-        path = evaluate(config, out=out_dir, jobs=jobs, rerun=rerun, progress=True, log=out.print)
+    _on_interrupt("finished cells are kept; run the same command again to resume")
+    config = EvalConfig(dataset=str(dataset), protocol=protocol,
+                        methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods else (),
+                        labels=labels, labels_root=str(root), splits=str(splits_file) if splits_file else None,
+                        backbone=backbone, seeds=seeds)
+    path = evaluate(config, out=out_dir, jobs=jobs, rerun=rerun, progress=True, log=out.print)
     import pandas as pd
 
     summ = pd.read_csv(path / "summary.csv")
@@ -384,11 +418,11 @@ def efficiency(
     from nistbench.bench.efficiency import CURVE_METHODS, efficiency as run_efficiency, parse_sizes
     from nistbench.bench.evaluate import EvalConfig
 
-    with _handled("finished cells are kept; run the same command again to resume"):
-        config = EvalConfig(dataset=str(dataset), protocol=protocol,
-                            methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods
-                            else CURVE_METHODS, labels=labels, labels_root=str(root), backbone=backbone, seeds=seeds)
-        path = run_efficiency(config, parse_sizes(sizes), results=results, jobs=jobs, progress=True, log=out.print)
+    _on_interrupt("finished cells are kept; run the same command again to resume")
+    config = EvalConfig(dataset=str(dataset), protocol=protocol,
+                        methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods
+                        else CURVE_METHODS, labels=labels, labels_root=str(root), backbone=backbone, seeds=seeds)
+    path = run_efficiency(config, parse_sizes(sizes), results=results, jobs=jobs, progress=True, log=out.print)
     out.print(f"wrote {path}/{protocol}.csv, .md and .png")
 
 
@@ -424,13 +458,13 @@ def online(
 
     names = [m.strip() for m in methods.split(",") if m.strip()]
     params = {m: {"epochs": 3} for m in ("State", "Filter")} if quick else {}
-    with _handled("finished models and trials are kept; run the same command again to resume"):
-        config = OnlineConfig(dataset=str(dataset), tasks=tuple(t.strip() for t in tasks.split(",") if t.strip()),
-                              trials=trials or (2 if quick else 20), methods=tuple(names), labels=labels,
-                              labels_root=str(root), backbone=backbone, quick=quick,
-                              time_limit_s=30.0 if quick and time_limit == 60.0 else time_limit, params=params)
-        path = out_dir or Path("benchmarks/results") / dataset.name / ("online-quick" if quick else "online")
-        result = run_online(config, path, jobs=jobs, rerun=rerun, progress=True)
+    _on_interrupt("finished models and trials are kept; run the same command again to resume")
+    config = OnlineConfig(dataset=str(dataset), tasks=tuple(t.strip() for t in tasks.split(",") if t.strip()),
+                          trials=trials or (2 if quick else 20), methods=tuple(names), labels=labels,
+                          labels_root=str(root), backbone=backbone, quick=quick,
+                          time_limit_s=30.0 if quick and time_limit == 60.0 else time_limit, params=params)
+    path = out_dir or Path("benchmarks/results") / dataset.name / ("online-quick" if quick else "online")
+    result = run_online(config, path, jobs=jobs, rerun=rerun, progress=True)
     import pandas as pd
 
     from nistbench.online.report import success_table
@@ -457,10 +491,8 @@ def regression(
     numbers; exit 1 if any method's accuracy or mean F1 moved beyond the tolerance."""
     from nistbench.bench.regression import run_regression
 
-    try:
-        r = run_regression(work, jobs=jobs, refresh=refresh, progress=True, log=out.print)
-    except NistbenchError as exc:
-        _fail(exc)
+    _on_interrupt(f"the dataset, labels and results in {work} are kept; the same command resumes")
+    r = run_regression(work, jobs=jobs, refresh=refresh, progress=True, log=out.print)
     table = Table("method", "metric", "expected", "measured", "delta", "", title="nist-sim-ci regression")
     for row in r.table.itertuples():
         table.add_row(row.method, row.metric, f"{row.expected}", f"{row.measured}", f"{row.delta:+.4f}"
@@ -492,9 +524,9 @@ def label_(
     saved after every change; the previous version is kept as .bak."""
     from nistbench.labels.labeler import label
 
-    with _handled("every change was already saved"):
-        label(dataset, annotator=annotator, root=root, run=run, prelabel=prelabel, connect=connect,
-              headless=headless, say=out.print)
+    _on_interrupt("every change was already saved")
+    label(dataset, annotator=annotator, root=root, run=run, prelabel=prelabel, connect=connect,
+          headless=headless, say=out.print)
 
 
 labels_app = typer.Typer(help="Label sets: write from ground truth, check, compare annotators.",
@@ -523,12 +555,9 @@ def labels_from_truth(
     from nistbench.dataset import Dataset
     from nistbench.labels import from_truth
 
-    try:
-        ds = Dataset.open(dataset)
-        labelset = _labelset(root, dataset, annotator)
-        written = from_truth(ds, labelset.folder, overwrite=overwrite, progress=True)
-    except NistbenchError as exc:
-        _fail(exc)
+    ds = Dataset.open(dataset)
+    labelset = _labelset(root, dataset, annotator)
+    written = from_truth(ds, labelset.folder, overwrite=overwrite, progress=True)
     out.print(f"wrote {len(written)} label file(s) to {labelset.folder}")
 
 
@@ -544,12 +573,9 @@ def labels_check(
     from nistbench.domain import load_domain
     from nistbench.labels.labelset import check
 
-    try:
-        ds = Dataset.open(dataset)
-        labelset = _labelset(root, dataset, annotator)
-        problems = check(ds, labelset.folder, load_domain(domain))
-    except NistbenchError as exc:
-        _fail(exc)
+    ds = Dataset.open(dataset)
+    labelset = _labelset(root, dataset, annotator)
+    problems = check(ds, labelset.folder, load_domain(domain))
     if not problems:
         out.print(f"[green]ok[/] {labelset.folder}: {len(ds.run_ids)} runs labelled, no problems")
         return
@@ -571,12 +597,9 @@ def labels_agree(
     from nistbench.domain import load_domain
     from nistbench.labels.agreement import agreement
 
-    try:
-        ds = Dataset.open(dataset)
-        r = agreement(ds, _labelset(root, dataset, a), _labelset(root, dataset, b),
-                      order=load_domain().state_names)
-    except NistbenchError as exc:
-        _fail(exc)
+    ds = Dataset.open(dataset)
+    r = agreement(ds, _labelset(root, dataset, a), _labelset(root, dataset, b),
+                  order=load_domain().state_names)
     out.print(f"{r['runs']} runs, {r['frames']} frames: agreement {r['agreement']:.3f}, Cohen's kappa "
               f"{r['kappa']:.3f}, mean F1 {r['mean_f1']:.3f}")
     out.print(f"boundaries: {r['boundaries']} ({r['unmatched']} unmatched), offset |b - a| median "
@@ -606,11 +629,9 @@ def backbone_pretrain(
     SimCLR; the defaults reproduce the shipped weights."""
     from nistbench.estimation.simclr import SimCLRConfig, pretrain_backbone
 
-    try:
-        path = pretrain_backbone(out_path, dataset_dir=data, config=SimCLRConfig(epochs=epochs), jobs=jobs,
-                                 progress=True, log=out.print)
-    except NistbenchError as exc:
-        _fail(exc)
+    _on_interrupt(f"recorded pretraining runs in {data} are kept; the same command resumes")
+    path = pretrain_backbone(out_path, dataset_dir=data, config=SimCLRConfig(epochs=epochs), jobs=jobs,
+                             progress=True, log=out.print)
     out.print(f"wrote {path}")
 
 
@@ -621,10 +642,7 @@ def backbone_info(spec: Annotated[str, typer.Argument(help="'nist-simclr', 'imag
     """Architecture, embedding size, input size and provenance of a backbone."""
     from nistbench.estimation.backbone import load_backbone
 
-    try:
-        b = load_backbone(spec)
-    except NistbenchError as exc:
-        _fail(exc)
+    b = load_backbone(spec)
     out.print(f"{b.name}: {b.info.get('architecture', 'small-resnet')}, embedding {b.dim}, input {b.input_px} px, "
               f"fingerprint {b.fingerprint}")
     for key in ("method", "images", "final_loss", "train_seconds", "command", "weights", "sha256"):

@@ -1,4 +1,8 @@
-"""What a recording holds, from its summary section alone (no message is decoded): fast enough for a manifest."""
+"""What a recording holds, from its summary section alone (no message is decoded): fast enough for a manifest.
+
+:func:`format_problems` checks what the summary shows against format v1 (``schema.CHANNELS``): the shape problems
+``read_run`` refuses, without the content checks (decoding, CRCs, timestamps) that are the doctor's.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,7 @@ from mcap.reader import SeekingReader
 from nistbench.errors import FileMissingError, FormatError, NotMcapError, RecordingError, TruncatedError
 from nistbench.recording.metadata import RunInfo, TaskInfo
 from nistbench.recording.scan import MAGIC
-from nistbench.recording.schema import CHANNEL_BY_STREAM
+from nistbench.recording.schema import CHANNEL_BY_STREAM, CHANNEL_BY_TOPIC, CHANNELS, MESSAGE_ENCODING, SCHEMA_ENCODING
 
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
 _DATA_END_LEN = 1 + 8 + 4
@@ -20,8 +24,10 @@ _DATA_END_LEN = 1 + 8 + 4
 @dataclass(frozen=True)
 class ChannelSummary:
     topic: str
-    schema: str
+    schema: str  # "?" when the channel's schema id names no schema
     messages: int
+    schema_encoding: str = "?"
+    message_encoding: str = "?"
 
 
 @dataclass(frozen=True)
@@ -104,9 +110,36 @@ def summarize(path: str | Path) -> RunSummary:
         raise FormatError(exc.message, path=path) from None
     stats = summary.statistics
     channels = tuple(
-        ChannelSummary(c.topic, summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "?",
-                       stats.channel_message_counts.get(cid, 0))
+        ChannelSummary(c.topic, schema.name if schema else "?", stats.channel_message_counts.get(cid, 0),
+                       schema.encoding if schema else "?", c.message_encoding)
         for cid, c in sorted(summary.channels.items())
+        for schema in (summary.schemas.get(c.schema_id),)
     )
     return RunSummary(path, info, task, stats.message_start_time, stats.message_end_time, channels,
                       path.stat().st_size, key)
+
+
+def format_problems(s: RunSummary) -> list[str]:
+    """What ``read_run`` would refuse that the summary section already shows: a channel without its schema, a v1
+    topic with another schema or encoding, a required channel missing. Empty when the shape is v1.
+
+    The format version is checked when the ``run`` metadata is read (:class:`RunInfo`), so a summary of another
+    version never gets here. The messages follow the reader's (`reader.decode`), which could call this.
+    """
+    problems: list[str] = []
+    present: set[str] = set()
+    for c in s.channels:
+        spec = CHANNEL_BY_TOPIC.get(c.topic)
+        if c.schema == "?":
+            problems.append(f"channel {c.topic} has no schema")
+        elif spec is None:
+            continue  # an extra topic (an imported bag's): kept, not checked
+        elif (c.schema, c.schema_encoding, c.message_encoding) != (spec.schema, SCHEMA_ENCODING, MESSAGE_ENCODING):
+            problems.append(f"channel {c.topic} has schema {c.schema!r} ({c.schema_encoding}, {c.message_encoding}); "
+                            f"format v1 expects {spec.schema!r} ({SCHEMA_ENCODING}, {MESSAGE_ENCODING})")
+        else:
+            present.add(spec.stream)
+    missing = [c.topic for c in CHANNELS if c.required and c.stream not in present]
+    if missing:
+        problems.append(f"required channel{'s' if len(missing) > 1 else ''} missing: {', '.join(missing)}")
+    return problems
