@@ -1,4 +1,5 @@
-"""The discrete Bayes filter: hand-computed examples, an independent HMM forward pass, online == offline."""
+"""The discrete Bayes filter: hand-computed examples, an independent HMM forward pass, a reference with every
+fallback, online == offline."""
 
 from __future__ import annotations
 
@@ -19,6 +20,49 @@ def reference_forward(prior, transition, likelihood, actions):
                  for j in range(s)]
         out[t] = np.array(alpha) / sum(alpha)
     return out
+
+
+def reference_with_fallbacks(prior, transition, likelihood, actions):
+    """The same recursion in probability space, loops over states, with the module's fallbacks in order: the
+    likelihood alone when the prediction rules the observation out, then the prediction alone, then uniform.
+    Returns (beliefs, number of fallbacks)."""
+    t_len, s = likelihood.shape
+    out = np.zeros((t_len, s))
+    fallbacks = 0
+    for t in range(t_len):
+        if t == 0:
+            predicted = [prior[j] for j in range(s)]
+        else:
+            predicted = [sum(out[t - 1, i] * transition[actions[t], i, j] for i in range(s)) for j in range(s)]
+        candidates = ([predicted[j] * likelihood[t, j] for j in range(s)], [likelihood[t, j] for j in range(s)],
+                      predicted)
+        for k, candidate in enumerate(candidates):
+            if sum(candidate) > 0:
+                out[t] = np.array(candidate) / sum(candidate)
+                fallbacks += k > 0
+                break
+        else:
+            out[t] = 1.0 / s
+            fallbacks += 1
+    return out, fallbacks
+
+
+def model_with_zeros(rng, s, a, t_len):
+    """Probabilities with zero entries everywhere (prior, transitions, likelihoods), some all-zero likelihood rows
+    and an unnormalized prior, so every fallback happens."""
+    prior = 3.0 * rng.dirichlet(np.ones(s)) * (rng.random(s) < 0.6)
+    prior[rng.integers(s)] += 0.5
+    transition = rng.dirichlet(np.ones(s), size=(a, s)) * (rng.random((a, s, s)) < 0.4)
+    transition[:, np.arange(s), np.arange(s)] += 0.05
+    transition /= transition.sum(axis=2, keepdims=True)
+    likelihood = rng.uniform(0.0, 1.0, (t_len, s)) * (rng.random((t_len, s)) < 0.5)
+    likelihood[rng.random(t_len) < 0.03] = 0.0
+    return prior, transition, likelihood, rng.integers(0, a, t_len)
+
+
+def log(x):
+    with np.errstate(divide="ignore"):
+        return np.log(x)
 
 
 def random_model(rng, s, a, t_len):
@@ -73,6 +117,39 @@ def test_impossible_observations_fall_back_and_never_give_nan():
     online = OnlineFilter(prior, stay)
     np.testing.assert_allclose([online.step(row, 0) for row in likelihood], b)
     assert online.restarts == 2
+
+
+@pytest.mark.parametrize("s", [1, 2, 3, 7, 12])
+def test_compiled_recursion_equals_a_reference_with_zeros_and_fallbacks(s):
+    rng = np.random.default_rng(100 + s)
+    for n_actions, t_len, no_prior in [(1, 300, False), (3, 300, False), (2, 1, False), (2, 0, False),
+                                       (2, 5, True)]:
+        prior, transition, likelihood, actions = model_with_zeros(rng, s, n_actions, t_len)
+        if no_prior:  # nothing explains the first frame: the uniform belief
+            prior[:], likelihood[0] = 0.0, 0.0
+        b, fallbacks = forward_filter(log(prior), log(transition), log(likelihood), actions, return_restarts=True)
+        expected, expected_fallbacks = reference_with_fallbacks(prior, transition, likelihood, actions)
+        assert b.shape == (t_len, s) and fallbacks == expected_fallbacks
+        np.testing.assert_allclose(b, expected, rtol=0, atol=1e-12)
+        assert not np.isnan(b).any()
+        np.testing.assert_allclose(b.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+        online = OnlineFilter(log(prior), log(transition))
+        stepped = np.array([online.step(log(likelihood[t]), int(actions[t])) for t in range(t_len)])
+        np.testing.assert_allclose(stepped.reshape(t_len, s), b, rtol=0, atol=1e-12)
+        assert online.restarts == fallbacks
+        assert fallbacks > 0 or t_len < 300  # the all-zero likelihood rows fall back
+
+
+def test_any_memory_layout_and_integer_type_give_the_same_beliefs():
+    rng = np.random.default_rng(9)
+    prior, transition, likelihood, actions = model_with_zeros(rng, 5, 3, 200)
+    b = forward_filter(log(prior), log(transition), log(likelihood), actions)
+    wide = np.repeat(log(likelihood), 2, axis=1)[:, ::2]  # a strided view
+    strided = forward_filter(log(prior), np.asfortranarray(log(transition)), wide, actions.astype(np.int32))
+    np.testing.assert_array_equal(strided, b)
+    online = OnlineFilter(log(prior), np.asfortranarray(log(transition)))
+    stepped = [online.step(wide[t], np.uint8(actions[t])) for t in range(len(actions))]
+    np.testing.assert_allclose(stepped, b, rtol=0, atol=1e-12)
 
 
 def test_bad_shapes_and_nan_are_refused():

@@ -6,45 +6,96 @@
 ``forward_filter`` runs it over a whole sequence, and ``OnlineFilter`` one step at a time. Both give the same
 beliefs for the same inputs. Beliefs and likelihoods stay in log space; each prediction shifts the log belief by
 its maximum and takes one matrix product with the transition probabilities (the scaled forward algorithm), so
-nothing overflows and no Python loop runs over states.
+nothing overflows.
 
 When an observation has zero likelihood under every state the prediction allows, the product is all zero and
 the belief would be NaN. Such a step restarts from the observation alone (b_t ∝ O(o_t | s)). If no state
 explains the observation at all, the step keeps the prediction, and as a last resort the belief is uniform.
 The number of these fallbacks is reported, so the belief always sums to 1 and is never silently NaN.
+
+The recursion (``_predict``, ``_update`` and the loop over frames, ``_forward``) is compiled with numba and cached
+on disk (``cache=True``: in ``__pycache__`` beside this file, or where ``NUMBA_CACHE_DIR`` says). The first call
+after an install or an edit of this file compiles it (4-7 s on the 2-core VM); every later process loads it (about
+0.5 s, nearly all of it numba's own start-up, once per process). ``OnlineFilter`` does that at construction, not
+on its first frame. Both entry points run the same compiled functions.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 __all__ = ["forward_filter", "OnlineFilter", "transition_from_counts", "prior_from_counts"]
 
 
+@numba.njit(cache=True)
 def _lse(x: np.ndarray) -> float:
-    """log Σ exp(x) of a vector; -inf if every entry is -inf."""
-    m = x.max()
-    if not np.isfinite(m):
+    """log Σ exp(x) of a vector; -inf if every entry is -inf, or if one is NaN or +inf (its maximum is not
+    finite)."""
+    m = -np.inf
+    for v in x:
+        if not v < np.inf:  # NaN or +inf
+            return -np.inf
+        m = max(m, v)
+    if m == -np.inf:
         return -np.inf
-    return float(m + np.log(np.exp(x - m).sum()))
+    total = 0.0
+    for v in x:
+        total += np.exp(v - m)
+    return m + np.log(total)
 
 
-def _predict(log_b: np.ndarray, transition: np.ndarray) -> np.ndarray:
-    """log Σ_s' T(s | s') b(s') for every s: the belief is shifted by its maximum, so the product with the
-    (probability-space) transition matrix cannot overflow; one small matrix product per step."""
+@numba.njit(cache=True)
+def _predict(log_b: np.ndarray, transition: np.ndarray, out: np.ndarray) -> None:
+    """out(s) = log Σ_s' T(s | s') b(s') for every s: the belief is shifted by its maximum, so the product with
+    the (probability-space) transition matrix (S, S) cannot overflow; log 0 = -inf."""
+    s = log_b.shape[0]
     m = log_b.max()
-    with np.errstate(divide="ignore"):
-        return np.log(np.exp(log_b - m) @ transition) + m
+    w = np.exp(log_b - m)
+    for j in range(s):
+        acc = 0.0
+        for i in range(s):
+            acc += w[i] * transition[i, j]
+        out[j] = np.log(acc) + m
 
 
-def _update(predicted: np.ndarray, log_likelihood: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Normalized log posterior, True if it had to fall back: to the likelihood alone (the prediction rules the
-    observation out), then to the prediction alone (no state explains the observation), then to uniform."""
-    for i, candidate in enumerate((predicted + log_likelihood, log_likelihood, predicted)):
-        z = _lse(candidate)
-        if np.isfinite(z):
-            return candidate - z, i > 0
-    return np.full(predicted.shape, -np.log(predicted.shape[0])), True
+@numba.njit(cache=True)
+def _update(predicted: np.ndarray, log_likelihood: np.ndarray, out: np.ndarray) -> bool:
+    """out = the normalized log posterior; True if it had to fall back: to the likelihood alone (the prediction
+    rules the observation out), then to the prediction alone (no state explains the observation), then to
+    uniform."""
+    s = predicted.shape[0]
+    for i in range(3):
+        for j in range(s):
+            if i == 0:
+                out[j] = predicted[j] + log_likelihood[j]
+            elif i == 1:
+                out[j] = log_likelihood[j]
+            else:
+                out[j] = predicted[j]
+        z = _lse(out)
+        if z > -np.inf:
+            for j in range(s):
+                out[j] -= z
+            return i > 0
+    out[:] = -np.log(s)
+    return True
+
+
+@numba.njit(cache=True)
+def _forward(log_prior: np.ndarray, transition: np.ndarray, log_likelihood: np.ndarray, actions: np.ndarray,
+             out: np.ndarray) -> int:
+    """The log beliefs of every frame into out (T, S); returns the number of steps that fell back.
+    ``transition`` (A, S, S) is in probability space."""
+    predicted = np.empty(log_prior.shape[0])
+    restarts = 0
+    for t in range(log_likelihood.shape[0]):
+        if t == 0:
+            predicted[:] = log_prior
+        else:
+            _predict(out[t - 1], transition[actions[t]], predicted)
+        restarts += _update(predicted, log_likelihood[t], out[t])
+    return restarts
 
 
 def _check(log_prior, log_transition, log_likelihood, actions):
@@ -78,17 +129,10 @@ def forward_filter(log_prior, log_transition, log_likelihood, actions, *, return
     """
     log_prior, log_transition, log_likelihood, actions = _check(log_prior, log_transition, log_likelihood,
                                                                 actions)
-    t_len, s = log_likelihood.shape
-    transition = np.exp(log_transition)
-    out = np.empty((t_len, s))
-    restarts = 0
-    log_b = None
-    for t in range(t_len):
-        # Σ_s' T(s | s', a_t) b_{t-1}(s') for every s at once
-        predicted = log_prior if t == 0 else _predict(log_b, transition[actions[t]])
-        log_b, fell_back = _update(predicted, log_likelihood[t])
-        restarts += fell_back
-        out[t] = log_b
+    transition = np.ascontiguousarray(np.exp(log_transition))
+    out = np.empty(log_likelihood.shape)
+    restarts = int(_forward(np.ascontiguousarray(log_prior), transition, np.ascontiguousarray(log_likelihood),
+                            np.ascontiguousarray(actions, dtype=np.intp), out))
     out = np.exp(out)
     out /= out.sum(axis=1, keepdims=True)  # exact normalization after exp
     return (out, restarts) if return_restarts else out
@@ -101,7 +145,10 @@ class OnlineFilter:
         self.log_prior = np.asarray(log_prior, dtype=float)
         self.log_transition = np.asarray(log_transition, dtype=float)
         _check(self.log_prior, self.log_transition, np.zeros((0, self.log_prior.shape[0])), np.zeros(0, int))
-        self._transition = np.exp(self.log_transition)
+        self._transition = np.ascontiguousarray(np.exp(self.log_transition))
+        # the compiled step functions are loaded (or compiled) here, not on the first frame
+        _update(np.zeros(1), np.zeros(1), np.empty(1))
+        _predict(np.zeros(1), np.ones((1, 1)), np.empty(1))
         self.log_belief: np.ndarray | None = None
         self.restarts = 0
 
@@ -118,11 +165,15 @@ class OnlineFilter:
                              f"shape {log_likelihood.shape}")
         if not 0 <= action < self._transition.shape[0]:
             raise ValueError(f"actions must index the {self._transition.shape[0]} transition matrices")
+        log_likelihood = np.ascontiguousarray(log_likelihood)
+        log_belief = np.empty(log_likelihood.shape)
         if self.log_belief is None:
-            predicted = self.log_prior
+            predicted = np.ascontiguousarray(self.log_prior)
         else:
-            predicted = _predict(self.log_belief, self._transition[action])
-        self.log_belief, fell_back = _update(predicted, log_likelihood)
+            predicted = np.empty(log_likelihood.shape)
+            _predict(self.log_belief, self._transition[action], predicted)
+        fell_back = _update(predicted, log_likelihood, log_belief)
+        self.log_belief = log_belief
         self.restarts += fell_back
         belief = np.exp(self.log_belief)
         return belief / belief.sum()
