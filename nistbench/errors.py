@@ -63,3 +63,7 @@ class DatasetError(NistbenchError):
 
 class SimError(NistbenchError):
     """The simulator cannot run: unknown task, impossible rates, a missing OpenGL backend, a bad definition."""
+
+
+class EvalError(NistbenchError):
+    """The benchmark cannot run on this dataset, labels, split or method list."""

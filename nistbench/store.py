@@ -104,13 +104,23 @@ def _module_path(name: str) -> Path | None:
     return None
 
 
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or \
+        (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+
+
 @cache
 def _imports(path: Path) -> tuple[str, ...]:
-    """The ``nistbench`` modules a source file imports anywhere in it (top level or inside functions)."""
+    """The ``nistbench`` modules a source file imports anywhere in it (top level or inside functions; not under
+    ``if TYPE_CHECKING:``)."""
     tree = ast.parse(path.read_text(), filename=str(path))
     package = ".".join(("nistbench",) + path.relative_to(PACKAGE).parent.parts)
     names: list[str] = []
+    typing_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If) and _is_type_checking(block.test)
+                   for stmt in block.body for n in ast.walk(stmt)}  # annotations only: never run
     for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.Import):
             names += [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):

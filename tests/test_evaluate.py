@@ -10,7 +10,8 @@ import pytest
 from sklearn.metrics import accuracy_score, f1_score
 
 from nistbench.bench import splits as sp
-from nistbench.bench.evaluate import EvalConfig, EvalError, evaluate, read_cell
+from nistbench.bench.cells import read_cell
+from nistbench.bench.evaluate import EvalConfig, EvalError, evaluate
 from nistbench.errors import NistbenchError
 from nistbench.labels import from_truth
 
@@ -39,6 +40,46 @@ def _config(bench, protocol, **kw) -> EvalConfig:
                       labels_root=str(root / "labels"), seeds=kw.pop("seeds", 1), **kw)
 
 
+def _bar_heights(image: np.ndarray, colour: str) -> list[int]:
+    """The heights in pixels, left to right, of the bars of one colour standing on the axes (legend swatches and
+    lines left out): the median over each bar's columns of its run of pixels up from its lowest (the grid lines
+    over a bar shade it, within the tolerance; the error bar crosses only its centre columns)."""
+    from matplotlib.colors import to_rgb
+
+    mask = np.abs(image[..., :3] - np.array(to_rgb(colour))).max(axis=2) < 0.2
+    columns = np.flatnonzero(mask.sum(axis=0) >= 3)
+    heights = []
+    for bar in np.split(columns, np.flatnonzero(np.diff(columns) > 4) + 1):  # an error bar may split a low bar
+        if len(bar) < 40:  # a legend swatch
+            continue
+        runs = []
+        for c in bar:
+            rows = np.flatnonzero(mask[:, c])
+            top = rows[-1]
+            for r in rows[::-1]:
+                if top - r > 4:
+                    break
+                top = r
+            runs.append(rows[-1] - top + 1)
+        heights.append(int(np.median(runs)))
+    return heights
+
+
+def _check_score_bars(png, summary: pd.DataFrame) -> None:
+    """scores.png is the 880x396 plot of each method's mean accuracy and mean F1, in the summary's order: the bars'
+    heights are those values, on one scale, to 2 pixels (with 1.0 about 250 pixels high)."""
+    import matplotlib.pyplot as plt
+
+    image = plt.imread(png)
+    assert image.shape[:2] == (396, 880)
+    values = summary[["accuracy_mean", "mean_f1_mean"]].to_numpy().T.ravel()  # accuracy bars, then mean F1 bars
+    heights = np.array(_bar_heights(image, "#1f77b4") + _bar_heights(image, "#ff7f0e"))
+    assert len(heights) == 2 * len(summary) and values.min() > 0.05, (heights, values)
+    scale = heights.max() / values[heights.argmax()]
+    assert 200 < scale < 300
+    np.testing.assert_allclose(heights, values * scale, atol=2.5)
+
+
 def test_kfold_writes_tidy_results_tables_and_plots_and_scores_equal_scikit_learn(bench, estimation_split,
                                                                                    domain):
     ds, root = bench
@@ -50,7 +91,7 @@ def test_kfold_writes_tidy_results_tables_and_plots_and_scores_equal_scikit_lear
                  "scores.png", "confusion/Manual.png", "confusion/Pred-MF.csv", "predicates.csv", "predicates.md",
                  "calibration.csv", "reliability.png", "paired.csv"):
         assert (out / name).exists(), name
-    assert (out / "scores.png").stat().st_size > 10_000  # a real plot, not an empty canvas
+    _check_score_bars(out / "scores.png", pd.read_csv(out / "summary.csv"))
     config = json.loads((out / "config.json").read_text())
     assert config["protocol"] == "kfold" and config["methods"] == list(METHODS) and len(config["runs"]) == 12
 
@@ -236,7 +277,7 @@ def test_loto_intervals_resample_tasks_then_runs():
 def test_no_test_run_reaches_training_or_tuning(bench, monkeypatch):
     """Every estimator's fit and fine_tune, spied on in a real benchmark of both protocols: the run ids they are
     given never include one of the fold's test runs; a fold that gives a test run another role is refused."""
-    from nistbench.bench.evaluate import fold_frames
+    from nistbench.bench.cells import fold_frames
     from nistbench.estimation.base import REGISTRY
 
     ds, root = bench

@@ -50,7 +50,8 @@ def test_the_code_digest_follows_imports_into_functions(tmp_path, monkeypatch):
     (pkg / "sub" / "__init__.py").write_text("")
     (pkg / "sub" / "a.py").write_text("def f():\n    from nistbench.sub import b\n    return b\n")
     (pkg / "sub" / "b.py").write_text("from . import c\n")
-    (pkg / "sub" / "c.py").write_text("X = 1\n")
+    (pkg / "sub" / "c.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from nistbench import other\nX = 1\n")
     (pkg / "other.py").write_text("Y = 1\n")
     (pkg / "weights.pt").write_bytes(b"w")
     monkeypatch.setattr(store, "PACKAGE", pkg)
@@ -61,7 +62,7 @@ def test_the_code_digest_follows_imports_into_functions(tmp_path, monkeypatch):
         before = store.code_digest("nistbench.sub.a")
         (pkg / "other.py").write_text("Y = 2\n")  # not imported: the digest stays
         assert store.code_digest("nistbench.sub.a") == before
-        (pkg / "sub" / "c.py").write_text("X = 2\n")  # imported two levels down
+        (pkg / "sub" / "c.py").write_text("X = 2\n")  # imported two levels down (its typing-only import is not)
         assert store.code_digest("nistbench.sub.a") != before
         changed = store.code_digest("nistbench.sub.a")
         (pkg / "weights.pt").write_bytes(b"v")  # package data: every artifact depends on it

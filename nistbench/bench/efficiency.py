@@ -111,7 +111,7 @@ def _plot(path: Path, curve: pd.DataFrame, config: EvalConfig) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nistbench.bench.report import _save
+    from nistbench.bench.render import save_figure
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
     for ax, metric, label in zip(axes, ("accuracy", "mean_f1"), ("accuracy", "mean F1")):
@@ -127,4 +127,4 @@ def _plot(path: Path, curve: pd.DataFrame, config: EvalConfig) -> None:
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8, loc="lower right")
     fig.suptitle(f"{config.dataset_name}: data efficiency, {config.protocol}", fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)

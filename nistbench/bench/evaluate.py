@@ -2,7 +2,8 @@
 
 A *cell* is one (method, fold, training seed): fit on the fold's training and validation runs, predict each test
 run, keep the per-frame estimates, the belief of the true state and of the estimate, and (for Pred and its
-ablations) each predicate classifier's output. **No test run reaches training or tuning**: ``fold_frames`` hands
+ablations) each predicate classifier's output (``nistbench.bench.cells``). **No test run reaches training or
+tuning**: ``cells.fold_frames`` hands
 ``fit`` the training and validation runs only and refuses a fold whose roles overlap; every setting a method
 chooses (Pred's observation model, State's and Filter's epoch) is chosen inside ``fit`` on those runs. Cells are
 independent, so they run in parallel processes (``jobs``) and each is written to
@@ -19,7 +20,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import hashlib
 import json
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -29,14 +29,11 @@ import pandas as pd
 from nistbench import __version__, store
 from nistbench.atomic import write_atomic
 from nistbench.bench import splits as sp
-from nistbench.errors import NistbenchError
+from nistbench.bench.cells import cell_name, constructor, init_worker, run_fold, stored_key, worker_fold
+from nistbench.errors import EvalError, NistbenchError
 from nistbench.workers import process_pool
 
 FORMAT = "nistbench-eval/1"
-
-
-class EvalError(NistbenchError):
-    """The benchmark cannot run on this dataset, labels, split or method list."""
 
 
 @dataclass(frozen=True)
@@ -176,7 +173,8 @@ def _code_digest(methods) -> str:
     everything they import: features, the frames table, the domain)."""
     from nistbench.estimation.base import REGISTRY, resolve_method
 
-    return store.code_digest(__name__, *sorted({REGISTRY[resolve_method(m)].__module__ for m in methods}))
+    estimators = sorted({REGISTRY[resolve_method(m)].__module__ for m in methods})
+    return store.code_digest("nistbench.bench.cells", *estimators)
 
 
 def cell_key(prep: Prepared, method: str, fold: dict, seed: int) -> str:
@@ -187,15 +185,8 @@ def cell_key(prep: Prepared, method: str, fold: dict, seed: int) -> str:
 def _parameters(method: str, config: EvalConfig) -> dict:
     from nistbench.estimation.base import create
 
-    est = create(method, **_constructor(method, config, config.seed))
+    est = create(method, **constructor(method, config, config.seed))
     return {k: v for k, v in est.get_params().items() if k != "random_state"}  # the seed is the cell's
-
-
-def _constructor(method: str, config: EvalConfig, seed: int) -> dict:
-    params = {"target": "label", **config.params.get(method, {}), "random_state": seed}
-    if method != "Manual":
-        params["backbone"] = config.backbone
-    return params
 
 
 def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool = False) -> dict[int, list[str]]:
@@ -215,89 +206,6 @@ def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool 
             raise EvalError(f"{where}: state(s) {', '.join(missing)} have no training frame; the learned methods "
                             f"cannot estimate them (record or label more runs, or change the split)")
     return found
-
-
-# --- cells --------------------------------------------------------------------------------------------------
-
-def cell_name(method: str, fold: dict, seed: int) -> str:
-    return f"{method}__fold{fold['fold']:02d}" + (f"-{fold['task']}" if "task" in fold else "") + f"__seed{seed}"
-
-
-_TABLE: pd.DataFrame | None = None  # the frames table in a worker process
-
-
-def _init_worker(table_path: str) -> None:
-    global _TABLE
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    torch.set_num_threads(1)  # one core per cell: jobs cells share the machine's cores
-    threadpool_limits(1)  # numpy's BLAS too (scikit-learn's logistic regressions)
-    _TABLE = pd.read_parquet(table_path)
-
-
-def fold_frames(table: pd.DataFrame, fold: dict) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
-    """(train, val, test) frames of a fold: the guard between test runs and training. A fold that gives a test
-    run another role too is refused, so the frames handed to ``fit`` hold no test run."""
-    test_ids = set(fold["test"])
-    overlap = sorted(test_ids & (set(fold["train"]) | set(fold["val"])))
-    if overlap:
-        raise EvalError(f"fold {fold['fold']}: test run(s) {', '.join(overlap[:5])} are also training or "
-                        f"validation runs")
-    train, val = table[table.run_id.isin(fold["train"])], table[table.run_id.isin(fold["val"])]
-    return train, val, table[table.run_id.isin(fold["test"])]
-
-
-def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, seed: int | None = None) -> dict:
-    """Fit ``method`` (``random_state`` = ``seed``, default ``config.seed``) on the fold's training/validation
-    runs and estimate its test runs: per run, the true and estimated state indices, the log belief of the true
-    state and the belief of the estimate (``conf``), the frame times, and for methods with predicate
-    classifiers their binary outputs (``predicates``, 1 where the logit is positive)."""
-    from nistbench.domain import load_domain
-    from nistbench.estimation.base import create
-
-    seed = config.seed if seed is None else seed
-    domain = load_domain()
-    est = create(method, **_constructor(method, config, seed))
-    train, val, test = fold_frames(table, fold)
-    t0 = time.perf_counter()
-    est.fit(train, val)
-    fit_s = time.perf_counter() - t0
-    runs, t0 = {}, time.perf_counter()
-    for run_id, run in test.groupby("run_id", observed=True):
-        run = run.sort_values("frame")
-        beliefs = est.predict_proba(run)
-        y = np.array([domain.state_index(s) for s in run["label"]])
-        runs[str(run_id)] = {"true": y.tolist(), "pred": np.argmax(beliefs, axis=1).tolist(),
-                             "log_p_true": np.round(np.log(np.maximum(beliefs[np.arange(len(y)), y], 1e-300)),
-                                                    6).tolist(),
-                             "conf": np.round(beliefs.max(axis=1), 5).tolist(),
-                             "t_s": np.round(run["t_s"].to_numpy(float), 4).tolist(),
-                             "task": str(run["task"].iloc[0])}
-        if hasattr(est, "predicate_logits"):
-            runs[str(run_id)]["predicates"] = (est.predicate_logits(run) > 0).astype(int).T.tolist()  # (P, T)
-    cell = {"method": method, "fold": fold["fold"], "task": fold.get("task"), "seed": seed,
-            "fit_s": round(fit_s, 3), "predict_s": round(time.perf_counter() - t0, 3), "runs": runs}
-    if hasattr(est, "predicate_logits"):
-        cell["predicate_names"] = est.predicate_names_
-    for attr in ("transform_", "outlier_", "temperature_", "best_epoch_"):  # what the method chose on validation runs
-        if hasattr(est, attr):
-            cell[attr.rstrip("_")] = getattr(est, attr)
-    return cell
-
-
-def _run_fold(table: pd.DataFrame, fold: dict, cells: list[tuple[int, str, str]], config: EvalConfig,
-              cells_dir: str) -> int:
-    """A fold's cells ((seed, method, key) in seed order), one after the other; each is written as soon as it
-    is done, so a failure later in the fold keeps the cells before it."""
-    for seed, m, key in cells:
-        write_cell(Path(cells_dir) / f"{cell_name(m, fold, seed)}.json.gz",
-                   {"key": key, **run_cell(table, m, fold, config, seed)})
-    return len(cells)
-
-
-def _worker_fold(fold: dict, cells: list[tuple[int, str, str]], config: EvalConfig, cells_dir: str) -> int:
-    return _run_fold(_TABLE, fold, cells, config, cells_dir)
 
 
 def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
@@ -325,7 +233,7 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
             for method in config.methods:
                 key = cell_key(prep, method, fold, seed)
                 path = cells_dir / f"{cell_name(method, fold, seed)}.json.gz"
-                if not rerun and path.exists() and _cell_key(path) == key:
+                if not rerun and path.exists() and stored_key(path) == key:
                     kept += 1
                 else:
                     cells.append((seed, method, key))
@@ -342,34 +250,13 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
             table_path = str(Path(tmp) / "frames.parquet")
             prep.table.to_parquet(table_path)
             # a failed cell or Ctrl-C stops the pool: the cells already written stay
-            with process_pool(jobs, initializer=_init_worker, initargs=(table_path,)) as pool:
-                futures = [pool.submit(_worker_fold, f, c, config, str(cells_dir)) for f, c in todo]
+            with process_pool(jobs, initializer=init_worker, initargs=(table_path,)) as pool:
+                futures = [pool.submit(worker_fold, f, c, config, str(cells_dir)) for f, c in todo]
                 for fut in track(cf.as_completed(futures), label, total=len(futures), enabled=progress):
                     fut.result()
     else:
         for fold, cells in track(todo, label, total=len(todo), enabled=progress):
-            _run_fold(prep.table, fold, cells, config, str(cells_dir))
+            run_fold(prep.table, fold, cells, config, str(cells_dir))
     write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f, s)}.json.gz" for s in config.seed_values
                                       for f in prep.folds for m in config.methods])
     return out
-
-
-def write_cell(path: Path, cell: dict) -> Path:
-    """A cell file: gzipped JSON (per-frame estimates are most of a benchmark's bytes)."""
-    import gzip
-
-    return write_atomic(path, gzip.compress(json.dumps(cell, separators=(",", ":")).encode(), mtime=0))
-
-
-def read_cell(path: Path) -> dict:
-    import gzip
-
-    with gzip.open(path, "rt") as f:
-        return json.load(f)
-
-
-def _cell_key(path: Path) -> str | None:
-    try:
-        return read_cell(path)["key"]
-    except (OSError, ValueError, KeyError, EOFError):
-        return None

@@ -1,6 +1,7 @@
 """Scores of state estimates: frame accuracy and mean F1 (the paper's), per-state precision/recall/F1 and the
-confusion matrix, transition-detection latency, the negative log-likelihood of the true state, and bootstrap
-intervals over runs, and the expected calibration error with its reliability bins.
+confusion matrix, transition-detection latency, the negative log-likelihood of the true state, the expected
+calibration error with its reliability bins, and the bootstrap over test runs (or tasks, then runs) behind every
+published interval and paired difference.
 
 Frame scores use scikit-learn's own metrics, so ``accuracy`` equals ``accuracy_score`` and ``mean_f1`` equals
 ``f1_score(average="macro")`` over the states present in the truth or the estimate.
@@ -8,13 +9,14 @@ Frame scores use scikit-learn's own metrics, so ``accuracy`` equals ``accuracy_s
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from sklearn.metrics import accuracy_score, confusion_matrix, f1_score, precision_recall_fscore_support
 
-__all__ = ["frame_scores", "transition_latencies", "Latency", "true_state_nll", "bootstrap_interval", "calibration"]
+__all__ = ["Latency", "bootstrap_resamples", "calibration", "confusion_counts", "frame_scores", "nll_of_log_probs",
+           "paired_p_value", "percentile_interval", "pooled_scores", "transition_latencies", "true_state_nll"]
 
 
 def frame_scores(y_true: Sequence[str], y_pred: Sequence[str], *, order: Sequence[str] | None = None) -> dict:
@@ -80,31 +82,84 @@ def transition_latencies(true_states: Sequence[str], estimated: Sequence[str],
     return out
 
 
+def nll_of_log_probs(log_p_true: Sequence[float], *, floor: float = 1e-12) -> float:
+    """Mean over frames of -log b_t(true state), from the log beliefs of the true state, each floored at
+    log(``floor``) so a confident miss costs -log(floor) instead of infinity."""
+    return float(-np.mean(np.maximum(np.asarray(log_p_true, dtype=float), np.log(floor))))
+
+
 def true_state_nll(beliefs: np.ndarray, true_index: Sequence[int], *, floor: float = 1e-12) -> float:
-    """Mean over frames of -log b_t(true state); beliefs (T, S), each row a distribution. Probabilities are
-    floored at ``floor`` so a confident miss costs -log(floor) instead of infinity."""
+    """Mean over frames of -log b_t(true state); beliefs (T, S), each row a distribution (``nll_of_log_probs``
+    of their true-state entries)."""
     beliefs = np.asarray(beliefs, dtype=float)
     idx = np.asarray(true_index, dtype=int)
     if beliefs.ndim != 2 or beliefs.shape[0] != len(idx):
         raise ValueError(f"beliefs must be (T, S) with T = {len(idx)}, got {beliefs.shape}")
     if not np.allclose(beliefs.sum(axis=1), 1.0, atol=1e-6) or np.isnan(beliefs).any():
         raise ValueError("every belief must be a distribution (rows summing to 1, no NaN)")
-    return float(-np.mean(np.log(np.maximum(beliefs[np.arange(len(idx)), idx], floor))))
+    with np.errstate(divide="ignore"):
+        return nll_of_log_probs(np.log(beliefs[np.arange(len(idx)), idx]), floor=floor)
 
 
-def bootstrap_interval(runs: Sequence, statistic: Callable[[list], float], *, n_boot: int = 1000,
-                       level: float = 0.95, random_state: int = 0) -> tuple[float, float]:
-    """Percentile bootstrap interval of ``statistic`` over runs: resample the runs with replacement (runs are the
-    unit: frames of one run are never split), recompute the statistic on each resample."""
-    runs = list(runs)
-    if not runs:
-        raise ValueError("no runs to resample")
-    rng = np.random.default_rng(random_state)
-    values = np.array([statistic([runs[i] for i in rng.integers(0, len(runs), len(runs))])
-                       for _ in range(n_boot)])
-    tail = (1 - level) / 2 * 100
-    lo, hi = np.percentile(values, [tail, 100 - tail])
+def confusion_counts(y_true: Sequence[int], y_pred: Sequence[int], n_states: int) -> np.ndarray:
+    """(S, S) counts of (true, estimated) state indices: row = truth, column = estimate."""
+    y_true, y_pred = np.asarray(y_true, dtype=int), np.asarray(y_pred, dtype=int)
+    if y_true.shape != y_pred.shape:
+        raise ValueError(f"true and estimated indices differ in shape: {y_true.shape} and {y_pred.shape}")
+    return np.bincount(y_true * n_states + y_pred, minlength=n_states * n_states).reshape(n_states, n_states)
+
+
+def pooled_scores(confusions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Accuracy and mean F1 of each of a stack of confusions (B, S, S), as ``frame_scores`` gives them on the
+    frames behind each: F1_s = 2 TP_s / (row_s + column_s), averaged over the states present (in the truth or the
+    estimate)."""
+    c = np.asarray(confusions)
+    if c.ndim != 3 or c.shape[1] != c.shape[2]:
+        raise ValueError(f"confusions must be (B, S, S), got {c.shape}")
+    tp = np.diagonal(c, axis1=1, axis2=2).astype(float)
+    rows, cols = c.sum(axis=2), c.sum(axis=1)
+    acc = tp.sum(axis=1) / np.maximum(c.sum(axis=(1, 2)), 1)
+    f1 = np.where(rows + cols > 0, 2 * tp / np.maximum(rows + cols, 1), 0.0)
+    present = (rows + cols) > 0
+    return acc, (f1 * present).sum(axis=1) / np.maximum(present.sum(axis=1), 1)
+
+
+def bootstrap_resamples(unit_groups: Mapping[str, str], *, by_group: bool, n_boot: int = 1000,
+                        seed: int = 0) -> list[list[str]]:
+    """``n_boot`` resamples of the units (test runs), each a list of unit ids with repeats. ``by_group``: draw
+    the groups (tasks) with replacement, then within each drawn group its units with replacement (the group is the
+    unit of generalization); otherwise draw the units. Units are sorted first, so the draws depend only on the
+    ids and ``seed``."""
+    rng = np.random.default_rng(seed)
+    units = sorted(unit_groups)
+    if not units:
+        raise ValueError("no units to resample")
+    if not by_group:
+        return [[units[i] for i in rng.integers(0, len(units), len(units))] for _ in range(n_boot)]
+    groups = sorted(set(unit_groups.values()))
+    members = {g: [u for u in units if unit_groups[u] == g] for g in groups}
+    out = []
+    for _ in range(n_boot):
+        drawn = []
+        for g in (groups[i] for i in rng.integers(0, len(groups), len(groups))):
+            drawn += [members[g][i] for i in rng.integers(0, len(members[g]), len(members[g]))]
+        out.append(drawn)
+    return out
+
+
+def percentile_interval(values: Sequence[float], *, level: float = 0.95) -> tuple[float, float]:
+    """The percentile bootstrap interval: the (1 - level)/2 and (1 + level)/2 quantiles of the resampled
+    statistic (numpy's linear interpolation)."""
+    tail = round(50 * (1 - level), 12)  # percent in each tail: 2.5 exactly for 0.95
+    lo, hi = np.percentile(np.asarray(values, dtype=float), [tail, 100 - tail])
     return float(lo), float(hi)
+
+
+def paired_p_value(differences: Sequence[float]) -> float:
+    """Two-sided bootstrap p-value of resampled differences: twice the smaller share on either side of 0, at
+    most 1."""
+    d = np.asarray(differences, dtype=float)
+    return float(min(1.0, 2 * min(np.mean(d <= 0), np.mean(d >= 0))))
 
 
 def calibration(confidence: Sequence[float], correct: Sequence[bool], *, n_bins: int = 10) -> dict:

@@ -34,7 +34,19 @@ import numpy as np
 import pandas as pd
 
 from nistbench.atomic import write_atomic
-from nistbench.bench.metrics import calibration, frame_scores, transition_latencies
+from nistbench.bench.cells import read_cell
+from nistbench.bench.metrics import (
+    bootstrap_resamples,
+    calibration,
+    confusion_counts,
+    frame_scores,
+    nll_of_log_probs,
+    paired_p_value,
+    percentile_interval,
+    pooled_scores,
+    transition_latencies,
+)
+from nistbench.bench.render import markdown_table, save_figure
 
 METRICS = ("accuracy", "mean_f1", "latency_s", "missed", "nll", "ece")
 LABELS = {"accuracy": "accuracy", "mean_f1": "mean F1", "latency_s": "latency s", "missed": "missed",
@@ -44,8 +56,6 @@ PROTOCOL_TITLES = {"kfold": "offline (5-fold)", "loto": "generalization (leave o
 
 
 def read_cells(paths: list[Path]) -> list[dict]:
-    from nistbench.bench.evaluate import read_cell
-
     return [read_cell(p) for p in paths]
 
 
@@ -63,24 +73,10 @@ def cell_scores(cell: dict, states: list[str]) -> dict:
             "ece": calibration(conf, y_true == y_pred)["ece"],
             "latency_s": float(np.mean(hits)) if hits else float("nan"),
             "missed": float(np.mean([x.missed for x in lat])) if lat else float("nan"),
-            "nll": float(-np.mean(np.maximum(log_p, np.log(1e-12)))), "fit_s": cell["fit_s"],
+            "nll": nll_of_log_probs(log_p), "fit_s": cell["fit_s"],
             "per_state_f1": {s: v["f1"] for s, v in fs["per_state"].items()},
             "per_state": fs["per_state"],
-            "confusion": _confusion(y_true, y_pred, len(states))}
-
-
-def _confusion(y_true, y_pred, n: int) -> np.ndarray:
-    return np.bincount(np.asarray(y_true) * n + np.asarray(y_pred), minlength=n * n).reshape(n, n)
-
-
-def _scores_from_confusion(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Accuracy and macro F1 over the states present (truth or estimate) of a stack of confusions (B, S, S)."""
-    tp = np.diagonal(c, axis1=1, axis2=2).astype(float)
-    rows, cols = c.sum(axis=2), c.sum(axis=1)
-    acc = tp.sum(axis=1) / np.maximum(c.sum(axis=(1, 2)), 1)
-    f1 = np.where(rows + cols > 0, 2 * tp / np.maximum(rows + cols, 1), 0.0)
-    present = (rows + cols) > 0
-    return acc, (f1 * present).sum(axis=1) / np.maximum(present.sum(axis=1), 1)
+            "confusion": confusion_counts(y_true, y_pred, len(states))}
 
 
 def run_confusions(cells: list[dict], n_states: int) -> dict[str, np.ndarray]:
@@ -88,32 +84,18 @@ def run_confusions(cells: list[dict], n_states: int) -> dict[str, np.ndarray]:
     by_run: dict[str, np.ndarray] = {}
     for c in cells:
         for run_id, r in c["runs"].items():
-            by_run[run_id] = by_run.get(run_id, 0) + _confusion(r["true"], r["pred"], n_states)
+            by_run[run_id] = by_run.get(run_id, 0) + confusion_counts(r["true"], r["pred"], n_states)
     return by_run
 
 
 def bootstrap_units(run_tasks: dict[str, str], *, by_task: bool, n_boot: int = 1000, seed: int = 0) -> list:
-    """``n_boot`` resamples of the test runs, each a list of run ids (with repeats). ``by_task``: draw the tasks
-    with replacement, then within each drawn task its runs with replacement (the task is the unit); otherwise
-    draw the runs."""
-    rng = np.random.default_rng(seed)
-    runs = sorted(run_tasks)
-    if not by_task:
-        return [[runs[i] for i in rng.integers(0, len(runs), len(runs))] for _ in range(n_boot)]
-    tasks = sorted(set(run_tasks.values()))
-    members = {t: [r for r in runs if run_tasks[r] == t] for t in tasks}
-    out = []
-    for _ in range(n_boot):
-        drawn = []
-        for t in (tasks[i] for i in rng.integers(0, len(tasks), len(tasks))):
-            drawn += [members[t][i] for i in rng.integers(0, len(members[t]), len(members[t]))]
-        out.append(drawn)
-    return out
+    """``n_boot`` resamples of the test runs (``metrics.bootstrap_resamples``); ``by_task``: tasks, then runs."""
+    return bootstrap_resamples(run_tasks, by_group=by_task, n_boot=n_boot, seed=seed)
 
 
 def resampled_scores(by_run: dict[str, np.ndarray], resamples: list) -> tuple[np.ndarray, np.ndarray]:
     """Pooled accuracy and mean F1 (n_boot,) of each resample of the runs."""
-    return _scores_from_confusion(np.stack([sum(by_run[r] for r in drawn) for drawn in resamples]))
+    return pooled_scores(np.stack([sum(by_run[r] for r in drawn) for drawn in resamples]))
 
 
 def bootstrap(cells: list[dict], n_states: int, *, by_task: bool = False, n_boot: int = 1000, seed: int = 0,
@@ -126,7 +108,7 @@ def bootstrap(cells: list[dict], n_states: int, *, by_task: bool = False, n_boot
     if resamples is None:
         resamples = bootstrap_units(tasks, by_task=by_task, n_boot=n_boot, seed=seed)
     acc, f1 = resampled_scores(by_run, resamples)
-    return {"accuracy": tuple(np.percentile(acc, [2.5, 97.5])), "mean_f1": tuple(np.percentile(f1, [2.5, 97.5]))}
+    return {"accuracy": percentile_interval(acc), "mean_f1": percentile_interval(f1)}
 
 
 def paired(cells_by_method: dict[str, list[dict]], n_states: int, *, reference: str = REFERENCE,
@@ -141,18 +123,18 @@ def paired(cells_by_method: dict[str, list[dict]], n_states: int, *, reference: 
     tasks = {r: x["task"] for c in cells_by_method[reference] for r, x in c["runs"].items()}
     if resamples is None:
         resamples = bootstrap_units(tasks, by_task=by_task, n_boot=n_boot, seed=seed)
-    ref_point = _scores_from_confusion(sum(confusions[reference].values())[None])
+    ref_point = pooled_scores(sum(confusions[reference].values())[None])
     ref_boot = resampled_scores(confusions[reference], resamples)
     rows = []
     for m, by_run in confusions.items():
         if m == reference or set(by_run) != set(tasks):
             continue
-        point = _scores_from_confusion(sum(by_run.values())[None])
+        point = pooled_scores(sum(by_run.values())[None])
         boot = resampled_scores(by_run, resamples)
         for k, metric in enumerate(("accuracy", "mean_f1")):
             d = boot[k] - ref_boot[k]
-            lo, hi = np.percentile(d, [2.5, 97.5])
-            p = min(1.0, 2 * min(np.mean(d <= 0), np.mean(d >= 0)))
+            lo, hi = percentile_interval(d)
+            p = paired_p_value(d)
             rows.append({"method": m, "reference": reference, "metric": metric,
                          "difference": float(point[k][0] - ref_point[k][0]), "ci_low": float(lo),
                          "ci_high": float(hi), "p_value": float(p), "significant": bool(lo > 0 or hi < 0)})
@@ -227,7 +209,7 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
             entry[f"{metric}_mean"] = float(np.nanmean(v)) if finite else float("nan")
             entry[f"{metric}_std"] = float(np.nanstd(v)) if finite else float("nan")
             entry[f"{metric}_seed_std"] = float(np.nanstd(by_seed[metric])) if finite else float("nan")
-        pooled = _scores_from_confusion(confusion[m][None])
+        pooled = pooled_scores(confusion[m][None])
         for metric, value in zip(("accuracy", "mean_f1"), pooled):
             entry[f"{metric}_pooled"] = float(value[0])
             entry[f"{metric}_ci_low"], entry[f"{metric}_ci_high"] = (float(x) for x in ci[metric])
@@ -241,14 +223,14 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
     write_atomic(out / "results.json", tidy.to_json(orient="records", indent=1))
     write_atomic(out / "summary.csv", summ.to_csv(index=False))
     write_atomic(out / "paired.csv", pairs.to_csv(index=False))
-    write_atomic(out / "summary.md", summary_markdown(summ, resolved, pairs))
+    write_atomic(out / "summary.md", summarymarkdown_table(summ, resolved, pairs))
     ps = pd.DataFrame(per_state).T.reindex(methods)
     write_atomic(out / "per_state_f1.csv", ps.to_csv(index_label="method"))
-    write_atomic(out / "per_state_f1.md", _markdown(ps.reset_index(names="method"), floatfmt=".3f"))
+    write_atomic(out / "per_state_f1.md", markdown_table(ps.reset_index(names="method"), floatfmt=".3f"))
     write_atomic(out / "per_state.csv", pd.DataFrame(state_rows).to_csv(index=False))  # P/R/F1/support per cell
     if len(preds):
         write_atomic(out / "predicates.csv", _rates(preds).to_csv(index=False))
-        write_atomic(out / "predicates.md", predicates_markdown(preds, resolved))
+        write_atomic(out / "predicates.md", predicatesmarkdown_table(preds, resolved))
     write_atomic(out / "calibration.csv", pd.DataFrame(
         [{"method": m, **b} for m, r in reliability.items() for b in r["bins"]]).to_csv(index=False))
     for m in methods:
@@ -258,7 +240,7 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
     return {"summary": summ, "per_state": ps, "paired": pairs, "predicates": preds}
 
 
-def predicates_markdown(preds: pd.DataFrame, resolved: dict) -> str:
+def predicatesmarkdown_table(preds: pd.DataFrame, resolved: dict) -> str:
     """Method x predicate: accuracy, precision and recall pooled over the test frames of every fold and seed."""
     pooled = _rates(preds.groupby(["method", "predicate"], sort=False)[["tp", "fp", "fn", "tn"]].sum().reset_index())
     lines = [f"# {resolved['dataset_name']}: predicate classifiers, {resolved['protocol']}", "",
@@ -275,7 +257,7 @@ def predicates_markdown(preds: pd.DataFrame, resolved: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def summary_markdown(summ: pd.DataFrame, resolved: dict, pairs: pd.DataFrame | None = None) -> str:
+def summarymarkdown_table(summ: pd.DataFrame, resolved: dict, pairs: pd.DataFrame | None = None) -> str:
     title = PROTOCOL_TITLES.get(resolved["protocol"], resolved["protocol"])
     unit = "tasks, then runs within each task" if resolved["protocol"] == "loto" else "test runs"
     seeds = int(summ["seeds"].max()) if "seeds" in summ and len(summ) else 1
@@ -312,14 +294,6 @@ def summary_markdown(summ: pd.DataFrame, resolved: dict, pairs: pd.DataFrame | N
     return "\n".join(lines) + "\n"
 
 
-def _markdown(df: pd.DataFrame, floatfmt: str) -> str:
-    head = "| " + " | ".join(map(str, df.columns)) + " |"
-    sep = "|" + "|".join("---" for _ in df.columns) + "|"
-    body = ["| " + " | ".join(format(v, floatfmt) if isinstance(v, float) else str(v) for v in row) + " |"
-            for row in df.itertuples(index=False)]
-    return "\n".join([head, sep, *body]) + "\n"
-
-
 def _plots(out: Path, summ: pd.DataFrame, confusion: dict, states: list[str], resolved: dict,
            reliability: dict) -> None:
     import matplotlib
@@ -329,7 +303,7 @@ def _plots(out: Path, summ: pd.DataFrame, confusion: dict, states: list[str], re
 
     fig, ax = plt.subplots(figsize=(8, 3.6))
     _bars(ax, summ, PROTOCOL_TITLES.get(resolved["protocol"], resolved["protocol"]))
-    _save(fig, out / "scores.png")
+    save_figure(fig, out / "scores.png")
     for m, c in confusion.items():
         fig, ax = plt.subplots(figsize=(5.2, 4.6))
         norm = c / np.maximum(c.sum(axis=1, keepdims=True), 1)
@@ -344,14 +318,14 @@ def _plots(out: Path, summ: pd.DataFrame, confusion: dict, states: list[str], re
         ax.set_xlabel("estimate")
         ax.set_ylabel("true state")
         ax.set_title(f"{m}: {resolved['protocol']} (row-normalized)", fontsize=9)
-        _save(fig, out / "confusion" / f"{m}.png")
+        save_figure(fig, out / "confusion" / f"{m}.png")
     _reliability_plot(out / "reliability.png", reliability, resolved)
     both = {p: out.parent / p / "summary.csv" for p in PROTOCOL_TITLES}
     if all(p.exists() for p in both.values()):
         fig, axes = plt.subplots(1, 2, figsize=(14, 3.8), sharey=True)
         for ax, (p, path) in zip(axes, both.items()):
             _bars(ax, pd.read_csv(path), PROTOCOL_TITLES[p])
-        _save(fig, out.parent / "summary.png")
+        save_figure(fig, out.parent / "summary.png")
 
 
 def _reliability_plot(path: Path, reliability: dict, resolved: dict) -> None:
@@ -380,7 +354,7 @@ def _reliability_plot(path: Path, reliability: dict, resolved: dict) -> None:
         ax.set_ylabel("accuracy", fontsize=8)
         ax.tick_params(labelsize=7)
     fig.suptitle(f"{resolved['dataset_name']} {resolved['protocol']}: reliability (darker: more frames)", fontsize=10)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def _bars(ax, summ: pd.DataFrame, title: str) -> None:
@@ -394,15 +368,3 @@ def _bars(ax, summ: pd.DataFrame, title: str) -> None:
     ax.set_title(title, fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, loc="upper center", ncol=2, frameon=False)
-
-
-def _save(fig, path: Path) -> None:
-    import io
-
-    buf = io.BytesIO()
-    fig.tight_layout()
-    fig.savefig(buf, format="png", dpi=110)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    write_atomic(path, buf.getvalue())

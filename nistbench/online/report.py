@@ -20,10 +20,11 @@ import numpy as np
 import pandas as pd
 
 from nistbench.atomic import write_atomic
-from nistbench.bench.report import _markdown, _save
+from nistbench.bench.render import markdown_table, save_figure
 from nistbench.online.state_machine import FAILURES
 
-# What the paper reports for its real-robot experiment (Migimatsu et al., ICRA 2022), as the issue quotes it.
+# What the paper reports for its real-robot experiment (Migimatsu et al., ICRA 2022): a secondhand quote of it,
+# not checked here against the paper's tables.
 PAPER = {"Pred mean success rate": 0.72, "note": "Pred is the only method above Manual on every task"}
 COLORS = {"Pred": "#2ca02c", "State": "#1f77b4", "Filter": "#9467bd", "Manual": "#7f7f7f", "Oracle": "#d62728",
           "Pred-MF": "#98df8a", "Pred-Image": "#bcbd22", "State-MF": "#aec7e8", "State-Image": "#17becf"}
@@ -138,20 +139,20 @@ def markdown(summ, fails, pairs, models, config, switches=None) -> str:
              f"fails past {config.time_limit_s:.0f} s. Simulated (MuJoCo), trained on `{config.dataset}` "
              f"(labels `{config.labels}`). Success: the state machine stopped on FULLYINSERTED and the part is "
              f"fully inserted. Rates are successes / trials; the mean is over tasks.", "",
-             "## Success", "", _markdown(success_table(summ, tasks), ".2f"),
+             "## Success", "", markdown_table(success_table(summ, tasks), ".2f"),
              f"The paper (real robot): Pred {PAPER['Pred mean success rate']:.2f} mean; {PAPER['note']}.", ""]
     if not fails.empty:
         wide = fails.pivot_table(index="method", columns="outcome", values="count", aggfunc="sum", fill_value=0)
         order = [c for c in FAILURES if c in wide.columns] + [c for c in wide.columns if c not in FAILURES]
-        lines += ["## Failures (all tasks)", "", _markdown(wide[order].reset_index(), "d"), ""]
+        lines += ["## Failures (all tasks)", "", markdown_table(wide[order].reset_index(), "d"), ""]
     if switches is not None and not switches.empty:
         lines += ["## Switches on the estimate, against the ground truth", "",
                   "Every switch the state machine made on an estimate (held 2 frames), by the estimate it acted on "
                   "and the true state at that frame: the diagonal is right, the rest is what misled it.", "",
-                  _markdown(switches, "d"), ""]
+                  markdown_table(switches, "d"), ""]
     if not pairs.empty:
         lines += ["## Paired against Manual (same seeds)", "",
-                  _markdown(pairs.rename(columns={"only_method": "only this method", "only_manual": "only Manual",
+                  markdown_table(pairs.rename(columns={"only_method": "only this method", "only_manual": "only Manual",
                                                   "sign_test_p": "sign test p"}), ".3f"), ""]
     if models:
         table = pd.DataFrame([{"task": m["task"], "method": m["method"],
@@ -160,7 +161,7 @@ def markdown(summ, fails, pairs, models, config, switches=None) -> str:
                                "fit s": m["fit_s"], "fine-tune s": m["finetune_s"]} for m in models])
         lines += ["## Models", "", "Trained on the other tasks' runs, fine-tuned on the task's (0.75 / 0.25). Mean "
                   "F1 on the task's validation runs, before and after fine-tuning (optimistic: those runs chose "
-                  "the epoch and fitted Pred's observation models).", "", _markdown(table, ".3f"), ""]
+                  "the epoch and fitted Pred's observation models).", "", markdown_table(table, ".3f"), ""]
     return "\n".join(lines)
 
 
@@ -191,7 +192,7 @@ def _plots(out: Path, summ: pd.DataFrame, fails: pd.DataFrame, methods, tasks, c
     ax.set_title(f"Closed-loop insertion, {config.trials} paired trials per task (simulated)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=7, ncol=len(methods) + 1, loc="upper center", frameon=False)
-    _save(fig, out / "success.png")
+    save_figure(fig, out / "success.png")
 
     fig, ax = plt.subplots(figsize=(1.6 + 1.2 * len(methods), 3.4))
     categories = [c for c in FAILURES if c in set(fails["outcome"])] + \
@@ -205,4 +206,4 @@ def _plots(out: Path, summ: pd.DataFrame, fails: pd.DataFrame, methods, tasks, c
     ax.set_title("Failures by category, all tasks", fontsize=10)
     if categories:
         ax.legend(fontsize=7, frameon=False)
-    _save(fig, out / "failures.png")
+    save_figure(fig, out / "failures.png")
