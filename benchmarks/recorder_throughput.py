@@ -14,7 +14,9 @@ Variants:
   recorder typed    Recorder pose()/twist()/wrench()/image()/primitive(), serialization included (informative).
   mcap-ros2         mcap_ros2.writer.Writer.write_message() on message dicts (informative; skipped if it fails).
 
-The goal (project): ``recorder`` within 1.3x of ``bare`` (median wall time). Exit code is always 0.
+The goal (project): ``recorder`` within 1.3x of ``bare`` (median wall time); a ratio over it prints a WARNING
+line (timings on a shared machine vary; the exit status does not depend on them). Exit status 1 when a written
+file fails its read-back check (the message names the file and the check), 0 otherwise.
 
     python benchmarks/recorder_throughput.py [--repeats 5] [--quick]
 """
@@ -412,9 +414,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except SystemExit as exc:  # a failed check prints its message; a benchmark still exits 0
-        if exc.code not in (None, 0):
-            print(exc.code if isinstance(exc.code, str) else f"exit {exc.code}", file=sys.stderr)
-    sys.exit(0)
+    sys.exit(main())  # a failed check raises SystemExit(message): the message on stderr, exit status 1

@@ -12,6 +12,59 @@ from nistbench.recording import Recorder, RunInfo, TaskInfo
 
 os.environ.setdefault("RERUN_ANALYTICS", "false")
 
+# The test modules CI (NISTBENCH_CI=1, set by .ci/run) lets skip every one of their tests, each with the reason.
+# Any other module whose every test skips fails the CI session: CI installs what every test needs.
+CI_MAY_SKIP: dict[str, str] = {}  # "tests/test_x.py": "why CI cannot run it"
+
+
+def ci_guard_active() -> bool:
+    return os.environ.get("NISTBENCH_CI", "") not in ("", "0")
+
+
+class CIGuard:
+    """Fails the session when every test of a module was skipped (or the module skipped at collection), unless
+    ``allowed`` lists the module (its path relative to the root, as in the test ids) with a reason."""
+
+    def __init__(self, allowed: dict[str, str]) -> None:
+        self.allowed = allowed
+        self.tests: dict[str, set[str]] = {}  # module -> the ids of its tests that reported
+        self.skipped: dict[str, dict[str, str]] = {}  # module -> {test id: the skip reason}
+        self.offenders: list[str] = []
+
+    @staticmethod
+    def _reason(report) -> str:
+        longrepr = report.longrepr
+        return str(longrepr[2] if isinstance(longrepr, tuple) and len(longrepr) == 3 else longrepr)
+
+    def pytest_collectreport(self, report) -> None:
+        if report.skipped and report.nodeid.endswith(".py"):  # a module skipped whole at collection
+            self.tests.setdefault(report.nodeid, set()).add(report.nodeid)
+            self.skipped.setdefault(report.nodeid, {})[report.nodeid] = self._reason(report)
+
+    def pytest_runtest_logreport(self, report) -> None:
+        module = report.nodeid.split("::")[0]
+        self.tests.setdefault(module, set()).add(report.nodeid)
+        if report.skipped and not hasattr(report, "wasxfail"):  # an xfail ran: it is not a skip
+            self.skipped.setdefault(module, {})[report.nodeid] = self._reason(report)
+
+    def pytest_sessionfinish(self, session) -> None:
+        for module, ids in sorted(self.tests.items()):
+            skipped = self.skipped.get(module, {})
+            if ids and set(skipped) == ids and module not in self.allowed:
+                self.offenders.append(f"CI: every test of {module} was skipped ({next(iter(skipped.values()))}); "
+                                      f"CI must run it, or CI_MAY_SKIP in tests/conftest.py must list it with a reason")
+        if self.offenders and session.exitstatus == pytest.ExitCode.OK:
+            session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+    def pytest_terminal_summary(self, terminalreporter) -> None:
+        for line in self.offenders:
+            terminalreporter.write_line(line, red=True, bold=True)
+
+
+def pytest_configure(config) -> None:
+    if ci_guard_active():
+        config.pluginmanager.register(CIGuard(CI_MAY_SKIP), "nistbench-ci-guard")
+
 T0 = 1_700_000_000_000_000_000
 TASK = TaskInfo(name="round-12mm", family="round-peg", part_dims_m=(0.012,), hole_dims_m=(0.012199,),
                 clearance_m=0.000199, part_length_m=0.05, insertion_depth_m=0.025)

@@ -82,7 +82,19 @@ def test_tables_plots_models_and_resuming(experiment, domain):
     if decisions["reason"].str.startswith("estimate ").any():
         assert "## Switches on the estimate" in (out / "summary.md").read_text()
     text = (out / "summary.md").read_text()
-    assert "## Success" in text and "Pred 0.72 mean" in text and "Simulated" in text
+    assert f"{config.trials} trials per task and method" in text and f"fails past {config.time_limit_s:.0f} s" in text
+    # the success table holds each method's measured successes, rate and mean time to success, from the trials
+    section = text.split("## Success\n", 1)[1].split("\n## ", 1)[0]
+    rows = {cells[0]: cells[1:] for cells in ([c.strip() for c in line.strip("|").split("|")]
+                                              for line in section.splitlines() if line.startswith("| "))}
+    assert rows.pop("method") == ["usb", "mean", "mean time to success (s)"]
+    assert set(rows) == set(METHODS)
+    for m in METHODS:
+        g = result.trials.query("method == @m")
+        k, times = int(g["success"].sum()), g.loc[g["success"], "time_s"]
+        rate = k / config.trials
+        assert rows[m] == [f"{k}/{config.trials} ({rate:.2f})", f"{rate:.2f}",
+                           f"{times.mean():.1f}" if len(times) else "-"]
     for png in ("success.png", "failures.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
     models = json.loads((out / "models.json").read_text())

@@ -8,6 +8,7 @@ from nistbench.online.trial import run_trial
 from nistbench.sim.dataset import DatasetDefinition, quick
 
 QUICK = quick(DatasetDefinition()).sim  # 64 px, a 10 s search for the open loop
+TERMINAL = ("success", "time-out", "gave up")  # the targets of the decision that ends a closed-loop trial
 
 
 @pytest.mark.slow
@@ -24,7 +25,17 @@ def test_a_short_trial_per_method_with_paired_seeds(estimation_split):
         r = results[m]
         assert len(r.estimates) == len(r.truth) > 50  # one estimate per camera frame
         assert [d.target for d in r.decisions][:2] == ["Prepare", "MakeContact"]
-        assert r.decisions[-1].target in ("success", "time-out") or r.time_s <= 20
+        # the switches chain (each starts where the last ended) in time order, and exactly one ends the trial:
+        # the last, success / gave up before the limit or time-out at the first control tick past it
+        assert all(a.target == b.source and a.t_s <= b.t_s + 1e-9 for a, b in zip(r.decisions, r.decisions[1:]))
+        end = r.decisions[-1]
+        assert end.target in TERMINAL and not any(d.target in TERMINAL for d in r.decisions[:-1])
+        assert r.time_s == end.t_s
+        if end.target == "time-out":
+            assert 20 <= r.time_s < 20 + 1.5 / QUICK.control_rate_hz and r.outcome != "success"
+        else:
+            assert r.time_s < 20
+        assert r.success == (end.target == "success" and r.truth[-1] == "FULLYINSERTED")
     oracle = results["Oracle"]
     assert oracle.success and oracle.decisions[-1].target == "success"
     assert oracle.decisions[-2].target == "Insert" and oracle.decisions[-2].reason == "estimate ALIGNED"

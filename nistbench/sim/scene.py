@@ -5,8 +5,8 @@ Frames: the world is the recording's ``board`` frame (origin at the nominal hole
 surface, z up). The end-effector body's origin is the tool centre point, the nominal tip of the held part; the
 wrist (force/torque sensor, flange) sits one part length above it. The held part is a body fixed to the wrist
 (the grasp is rigid; the compliance is the arm's impedance); when the gripper lets go, the plant hands its pose and
-velocity to an identical free body, ``loose``, parked off-camera until then. (A weld equality was tried first: its
-rotational stiffness scales with the part's tiny inertia, about 3 Nm/rad here, so friction tilted the part 20
+velocity to an identical free body, ``loose``, parked off-camera until then. (A weld equality is not used: its
+rotational stiffness scales with the part's tiny inertia, about 3 Nm/rad here, so friction tilts the part 20
 mrad in the grasp.) Convex collisions use libccd (``nativeccd`` off): MuJoCo 4.0.1's native CCD returned
 downward normals for a cylinder resting across the round hole's coplanar ring boxes, doubling the contact force
 (and the friction) against the sensor's reading; libccd gives the exact sum at the same speed. Contact settings

@@ -1,1 +1,2 @@
-"""Data sources that write recordings through the Recorder (the simulator lands in ``nistbench.sim``)."""
+"""Data sources besides the simulator that write recordings through the Recorder (the simulator, the default
+source, is ``nistbench.sim``)."""

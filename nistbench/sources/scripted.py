@@ -1,4 +1,5 @@
-"""A scripted (kinematic, not physical) insertion run: the stand-in source until the MuJoCo simulator lands.
+"""A scripted (kinematic, not physical) insertion run: a light stand-in source beside the MuJoCo simulator
+(``nistbench.sim``, the default).
 
 It follows the paper's open-loop policy — Prepare, MakeContact, Search (Lissajous), Insert — with noisy
 motion/force signals, synthetic wrist-camera images and ground truth derived from the geometry, so every part of
