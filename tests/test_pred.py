@@ -103,11 +103,11 @@ def test_the_observation_model_is_chosen_on_validation_runs(split, fitted):
     assert again.selection_ == fitted.selection_
     with pytest.raises(EstimatorError, match="at least 2 validation runs"):
         create("Pred-MF", target="truth_state").fit(train, run)
-    with pytest.raises(EstimatorError, match="unknown transform 'sqrt'"):
+    with pytest.raises(EstimatorError, match="Pred-MF: transform='sqrt' is not allowed; it must be one of 'auto', "):
         create("Pred-MF", target="truth_state", transform="sqrt").fit(train, val)
-    with pytest.raises(EstimatorError, match=r"outlier must be in \[0, 1\)"):
+    with pytest.raises(EstimatorError, match=r"outlier=1.5 is not allowed; it must be a number in \[0, 1\) or None"):
         create("Pred-MF", target="truth_state", outlier=1.5).fit(train, val)
-    with pytest.raises(EstimatorError, match=r"temperature must be in \(0, 1\]"):
+    with pytest.raises(EstimatorError, match=r"temperature=2.0 is not allowed; it must be a number in \(0, 1\]"):
         create("Pred-MF", target="truth_state", temperature=2.0).fit(train, val)
 
 

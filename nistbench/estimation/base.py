@@ -8,20 +8,32 @@
 * ``online()`` gives a tracker whose ``step(frame)`` (one row of the frames table) returns the belief at that
   frame from it and the earlier ones only. Fed the same frames, it gives exactly the offline beliefs.
 * ``fine_tune(train_frames, val_frames)`` gives a copy adapted to new frames (Pred, State, Filter).
-* ``save(path)`` / ``load(path)`` round-trip a fitted estimator.
+* ``save(path)`` / ``load(path)`` round-trip a fitted estimator; ``load`` refuses a file of a newer format and
+  warns on one saved by another nistbench version.
+* The scikit-learn contract: every estimator is a ``sklearn.base.BaseEstimator``, so ``get_params`` /
+  ``set_params`` read the constructor's signature and ``sklearn.base.clone`` gives an unfitted copy. Each class
+  states its parameters' allowed values in ``PARAMETERS`` (merged along the class hierarchy), checked at the
+  start of ``fit`` with one ``EstimatorError`` line; using an unfitted estimator raises ``NotFittedError``, which
+  is also scikit-learn's (a ``ValueError`` and an ``AttributeError``).
 
 Methods register under their paper name with ``@register``; ``create(name, **params)`` builds one.
 """
 
 from __future__ import annotations
 
+import logging
+import math
 import pickle
 from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import pandas as pd
+import sklearn.exceptions
+from sklearn.base import BaseEstimator
 
 from nistbench import __version__
 from nistbench.atomic import write_atomic
@@ -30,10 +42,84 @@ from nistbench.errors import NistbenchError
 
 REGISTRY: dict[str, type[Estimator]] = {}
 _MAGIC = "nistbench-estimator/1"
+SAVE_FORMAT = 1  # the layout of a saved estimator's file
+log = logging.getLogger(__name__)
 
 
 class EstimatorError(NistbenchError):
     """An estimator cannot fit or predict on the frames it was given, or a saved estimator does not load."""
+
+
+class NotFittedError(EstimatorError, sklearn.exceptions.NotFittedError):
+    """An estimator used before ``fit``."""
+
+
+# --- parameter constraints ---------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Number:
+    """A real (``integer``: whole) number in [low, high]; ``open_low``/``open_high`` exclude the bound."""
+
+    low: float = -math.inf
+    high: float = math.inf
+    integer: bool = False
+    open_low: bool = False
+    open_high: bool = False
+    optional: bool = False  # None allowed
+
+    def ok(self, v: Any) -> bool:
+        if v is None:
+            return self.optional
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            return False
+        if self.integer and not float(v).is_integer():
+            return False
+        if not math.isfinite(v) and not (v == self.high == math.inf):
+            return False
+        above = v > self.low if self.open_low else v >= self.low
+        below = v < self.high if self.open_high else v <= self.high
+        return above and below
+
+    def describe(self) -> str:
+        kind = "a whole number" if self.integer else "a number"
+        lo, hi = "(" if self.open_low else "[", ")" if self.open_high else "]"
+        bounds = f" in {lo}{_fmt(self.low)}, {_fmt(self.high)}{hi}" if (self.low, self.high) != (-math.inf, math.inf) \
+            else ""
+        return kind + bounds + (" or None" if self.optional else "")
+
+
+@dataclass(frozen=True)
+class OneOf:
+    """One of ``values``."""
+
+    values: tuple
+
+    def ok(self, v: Any) -> bool:
+        return any(v == x and type(v) is type(x) for x in self.values)
+
+    def describe(self) -> str:
+        return "one of " + ", ".join(map(repr, self.values))
+
+
+@dataclass(frozen=True)
+class Text:
+    """A non-empty string."""
+
+    def ok(self, v: Any) -> bool:
+        return isinstance(v, str) and bool(v)
+
+    def describe(self) -> str:
+        return "a non-empty string"
+
+
+def _fmt(x: float) -> str:
+    return "inf" if x == math.inf else "-inf" if x == -math.inf else f"{x:g}"
+
+
+POSITIVE = Number(0, open_low=True)
+NON_NEGATIVE = Number(0)
+COUNT = Number(1, integer=True)
+SEED = Number(0, 2**32 - 1, integer=True, optional=True)
 
 
 def register(cls: type[Estimator]) -> type[Estimator]:
@@ -83,8 +169,9 @@ class Tracker:
         raise NotImplementedError
 
 
-class Estimator:
+class Estimator(BaseEstimator):
     name: ClassVar[str] = ""
+    PARAMETERS: ClassVar[dict] = {"domain": Text(), "target": Text(), "random_state": SEED}
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0):
         self.domain = domain
@@ -94,7 +181,25 @@ class Estimator:
     # --- helpers shared by the methods ---------------------------------------------------------------------
 
     def _domain(self) -> Domain:
-        return load_domain(self.domain)
+        return _domain(self.domain)
+
+    @classmethod
+    def parameter_constraints(cls) -> dict:
+        """Every constructor parameter's constraint, the most derived class's first."""
+        merged: dict = {}
+        for klass in reversed(cls.__mro__):
+            merged.update(vars(klass).get("PARAMETERS", {}))
+        return merged
+
+    def _validate_params(self) -> None:
+        """Refuse a parameter outside its allowed values (the start of every ``fit``)."""
+        constraints = self.parameter_constraints()
+        for name, value in self.get_params(deep=False).items():
+            c = constraints.get(name)
+            if c is None:
+                raise EstimatorError(f"{self.name}: parameter {name!r} has no declared constraint")  # a bug
+            if not c.ok(value):
+                raise EstimatorError(f"{self.name}: {name}={value!r} is not allowed; it must be {c.describe()}")
 
     def _targets(self, frames: pd.DataFrame, domain: Domain) -> np.ndarray:
         """The target state index of every frame; refuses missing labels and states the domain does not know."""
@@ -120,7 +225,10 @@ class Estimator:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "states_"):
-            raise EstimatorError(f"{self.name} is not fitted: call fit(train_frames, val_frames) first")
+            raise NotFittedError(f"{self.name} is not fitted: call fit(train_frames, val_frames) first")
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "states_")
 
     @staticmethod
     def _one_run(frames: pd.DataFrame) -> pd.DataFrame:
@@ -153,12 +261,9 @@ class Estimator:
         names = np.array(self._domain().state_names, dtype=object)
         return names[np.argmax(self.predict_proba(run_frames), axis=1)]
 
-    def get_params(self) -> dict:
-        return {k: v for k, v in vars(self).items() if not k.endswith("_")}
-
     def save(self, path: str | Path) -> Path:
-        return write_atomic(path, pickle.dumps({"magic": _MAGIC, "version": __version__, "method": self.name,
-                                                "estimator": self}))
+        return write_atomic(path, pickle.dumps({"magic": _MAGIC, "format": SAVE_FORMAT, "version": __version__,
+                                                "method": self.name, "estimator": self}))
 
     @staticmethod
     def load(path: str | Path) -> Estimator:
@@ -173,6 +278,13 @@ class Estimator:
             raise EstimatorError(f"not a saved nistbench estimator ({type(exc).__name__})", path=path) from None
         if not isinstance(data, dict) or data.get("magic") != _MAGIC:
             raise EstimatorError("not a saved nistbench estimator", path=path)
+        fmt = data.get("format", 1)
+        if not isinstance(fmt, int) or fmt > SAVE_FORMAT:
+            raise EstimatorError(f"saved in format {fmt!r} by nistbench {data.get('version')}; this nistbench "
+                                 f"({__version__}) reads format {SAVE_FORMAT} at most: upgrade it", path=path)
+        if data.get("version") != __version__:
+            log.warning("%s: saved by nistbench %s, loaded by %s: refit it if its estimates look wrong", path,
+                        data.get("version"), __version__)
         return data["estimator"]
 
 
@@ -181,3 +293,9 @@ def smoothed_one_hot(index: int, n: int, epsilon: float) -> np.ndarray:
     b = np.full(n, epsilon / (n - 1))
     b[index] = 1.0 - epsilon
     return b
+
+
+@cache
+def _domain(source: str) -> Domain:
+    """A domain, parsed once per process (``Domain`` is frozen)."""
+    return load_domain(source)

@@ -27,12 +27,23 @@ handcrafted motion/force features instead of the raw window (not a paper row: wh
 from __future__ import annotations
 
 import copy
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
 from sklearn.metrics import f1_score
 
-from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
+from nistbench.estimation.base import (
+    COUNT,
+    NON_NEGATIVE,
+    POSITIVE,
+    Estimator,
+    EstimatorError,
+    Number,
+    Text,
+    Tracker,
+    register,
+)
 from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, seed_torch, torch_threads
 from nistbench.estimation.features import HISTORY, MODALITIES
 from nistbench.estimation.filter import forward_filter
@@ -57,6 +68,11 @@ class HistogramFilter(Estimator):
     name = "Filter"
     modalities: tuple[str, ...] = MODALITIES
     mf_input = "raw"  # the paper's Filter: learned encoders over the raw motion/force window, as State's
+    PARAMETERS: ClassVar[dict] = {
+        "backbone": Text(), "n_observations": COUNT, "hidden": COUNT, "sequence_length": COUNT,
+        "sequences_per_epoch": Number(1, integer=True, optional=True), "epochs": COUNT, "batch_size": COUNT,
+        "lr": POSITIVE, "weight_decay": NON_NEGATIVE, "smoothing": NON_NEGATIVE, "history": COUNT,
+        "contact_force_n": POSITIVE, "window": COUNT}
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", n_observations: int = 16, hidden: int = 64,
@@ -95,6 +111,7 @@ class HistogramFilter(Estimator):
         return starts, {s: np.flatnonzero((windows == s).any(axis=1)) for s in np.unique(y)}
 
     def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> HistogramFilter:
+        self._validate_params()
         with torch_threads(1):
             return self._fit(train_frames, val_frames)
 

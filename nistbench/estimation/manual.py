@@ -20,10 +20,20 @@ signal's last value.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import ClassVar
 
 import numpy as np
 
-from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register, smoothed_one_hot
+from nistbench.estimation.base import (
+    NON_NEGATIVE,
+    POSITIVE,
+    Estimator,
+    EstimatorError,
+    Number,
+    Tracker,
+    register,
+    smoothed_one_hot,
+)
 from nistbench.sim.policy import PolicyConfig
 from nistbench.sim.tasks import TASKS
 
@@ -31,6 +41,11 @@ from nistbench.sim.tasks import TASKS
 @register
 class Manual(Estimator):
     name = "Manual"
+    PARAMETERS: ClassVar[dict] = {  # thresholds None: the policy's
+        "contact_force_n": Number(0, open_low=True, optional=True),
+        "drop_threshold_m": Number(0, open_low=True, optional=True), "inserted_drop_m": NON_NEGATIVE,
+        "full_margin_m": NON_NEGATIVE, "fallen_margin_m": NON_NEGATIVE, "default_depth_m": POSITIVE,
+        "epsilon": Number(0, 1, open_low=True, open_high=True)}
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  contact_force_n: float | None = None, drop_threshold_m: float | None = None,
@@ -47,6 +62,7 @@ class Manual(Estimator):
 
     def fit(self, train_frames=None, val_frames=None) -> Manual:
         """Nothing to learn; resolves the thresholds (the policy's where not given) and the domain."""
+        self._validate_params()
         policy = PolicyConfig()
         self.contact_force_n_ = policy.contact_force_n if self.contact_force_n is None else self.contact_force_n
         self.drop_threshold_m_ = policy.drop_threshold_m if self.drop_threshold_m is None \

@@ -25,12 +25,24 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
 from sklearn.metrics import f1_score
 
-from nistbench.estimation.base import Estimator, EstimatorError, Tracker, register
+from nistbench.estimation.base import (
+    COUNT,
+    NON_NEGATIVE,
+    POSITIVE,
+    Estimator,
+    EstimatorError,
+    Number,
+    OneOf,
+    Text,
+    Tracker,
+    register,
+)
 from nistbench.estimation.embeddings import image_views
 from nistbench.estimation.features import HISTORY, MODALITIES, MFFeatures, RawWindow, image_features, table_inputs
 from nistbench.estimation.filter import OnlineFilter, forward_filter, prior_from_counts, transition_from_counts
@@ -128,6 +140,11 @@ class Pred(Estimator):
     name = "Pred"
     modalities: tuple[str, ...] = MODALITIES
     mf_input = "features"  # the motion/force predicates' logistic regressions read the engineered features
+    PARAMETERS: ClassVar[dict] = {  # outlier and temperature None: chosen on validation runs
+        "backbone": Text(), "C": POSITIVE, "gmm_components": COUNT, "min_samples": COUNT, "reg_covar": NON_NEGATIVE,
+        "smoothing": NON_NEGATIVE, "contact_force_n": POSITIVE, "window": COUNT,
+        "transform": OneOf(("auto", *TRANSFORMS)), "outlier": Number(0, 1, open_high=True, optional=True),
+        "temperature": Number(0, 1, open_low=True, optional=True), "augment": OneOf((True, False))}
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", C: float = 1.0, gmm_components: int = 2, min_samples: int = 20,
@@ -153,15 +170,9 @@ class Pred(Estimator):
                             contact_force_n=self.contact_force_n, window=self.window)
 
     def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> Pred:
+        self._validate_params()
         if val_frames is None:
             raise EstimatorError("Pred fits its observation models on validation frames: pass val_frames")
-        if self.transform != "auto" and self.transform not in TRANSFORMS:
-            raise EstimatorError(f"unknown transform {self.transform!r}; transforms are auto, {', '.join(TRANSFORMS)}")
-        if self.outlier is not None and not 0 <= self.outlier < 1:
-            raise EstimatorError(f"outlier must be in [0, 1) or None (chosen on validation), got {self.outlier}")
-        if self.temperature is not None and not 0 < self.temperature <= 1:
-            raise EstimatorError(f"temperature must be in (0, 1] or None (chosen on validation), got "
-                                 f"{self.temperature}")
         self._training(train_frames, "training")
         self._training(val_frames, "validation")
         domain = self._domain()

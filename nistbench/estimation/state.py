@@ -18,16 +18,24 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
 from sklearn.metrics import f1_score
 
-from nistbench.estimation.base import Estimator, Tracker, register
+from nistbench.estimation.base import COUNT, NON_NEGATIVE, POSITIVE, Estimator, Text, Tracker, register
 from nistbench.estimation.embeddings import image_views
-from nistbench.estimation.encoders import (TRAINING, NumpyMLP, Standardizer, balanced_draw, log_softmax, mlp,
-                                           seed_torch,
-                                           torch_threads)
+from nistbench.estimation.encoders import (
+    TRAINING,
+    NumpyMLP,
+    Standardizer,
+    balanced_draw,
+    log_softmax,
+    mlp,
+    seed_torch,
+    torch_threads,
+)
 from nistbench.estimation.features import HISTORY, MODALITIES, image_features, table_inputs
 from nistbench.estimation.pred import FrameInputs, backbone_fingerprint
 
@@ -61,6 +69,9 @@ class State(Estimator):
     name = "State"
     modalities: tuple[str, ...] = MODALITIES
     mf_input = "raw"  # the paper's State: a learned encoder over the raw motion/force window
+    PARAMETERS: ClassVar[dict] = {
+        "backbone": Text(), "encoder_dim": COUNT, "hidden": COUNT, "epochs": COUNT, "batch_size": COUNT,
+        "lr": POSITIVE, "weight_decay": NON_NEGATIVE, "history": COUNT, "contact_force_n": POSITIVE, "window": COUNT}
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
                  backbone: str = "nist-simclr", encoder_dim: int = 32, hidden: int = 64,
@@ -80,6 +91,7 @@ class State(Estimator):
         self.window = window
 
     def fit(self, train_frames: pd.DataFrame, val_frames: pd.DataFrame | None = None) -> State:
+        self._validate_params()
         with torch_threads(1):
             return self._fit(train_frames, val_frames)
 
