@@ -1,21 +1,27 @@
 """``nistbench doctor``: list everything wrong with a recording, and rebuild a readable file from what is intact.
 
-Checking reads the whole file tolerantly (see :mod:`nistbench.recording.scan`), decodes every stream and every
-image, and reports each problem instead of stopping at the first. Recovery keeps every record that is intact —
-schemas, channels, metadata, attachments and the messages of every chunk whose CRC matches — and writes them to a
-new file (temp file + rename); the damaged original is never modified.
+Checking reads the whole file tolerantly (see :mod:`nistbench.recording.scan`), decodes every stream, checks every
+image's header and then decodes it, checks the attachments and that the truth, primitive and belief names are the
+attached domain's, and reports each problem instead of stopping at the first. Recovery keeps every record that is
+intact — schemas, channels, metadata, attachments and the messages of every chunk whose CRC matches, also the
+chunks after a damaged stretch, which the scan resynchronizes past — and writes them to a new file (temp file +
+rename); the damaged original is never modified. What was lost is in :attr:`Recovery.lost` (byte ranges, log
+times, chunks and messages) and in the recovered file's ``recovery`` metadata.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import pandas as pd
+
 from nistbench.atomic import atomic_file
-from nistbench.errors import ImageDecodeError, RecordingError
+from nistbench.errors import DomainError, FormatError, ImageDecodeError, RecordingError, StreamError
 from nistbench.recording.reader import Run, decode
-from nistbench.recording.scan import Problem, Scan, Tolerant, scan_file
-from nistbench.recording.schema import PROFILE
+from nistbench.recording.scan import Loss, Problem, Scan, Tolerant, scan_file
+from nistbench.recording.schema import CHANNEL_BY_STREAM, MAX_IMAGE_PIXELS, PROFILE
 from nistbench.recording.writer import PARTIAL_SUFFIX, start_writer
 
 
@@ -39,13 +45,73 @@ def check(path: str | Path) -> Report:
     scan = scan_file(path, tolerant=True)
     sink = Tolerant(scan)
     run = decode(scan, sink)
-    if "image" in run.streams:
-        for index in range(len(run.images)):
-            try:
-                run.image(index)
-            except ImageDecodeError as exc:
-                scan.problems.append(Problem(ImageDecodeError, exc.message))
+    _check_images(run, sink)
+    _check_attachments(run, sink)
     return Report(Path(path), scan, run)
+
+
+_MAX_IMAGE_PROBLEMS = 5  # then one line counts the rest
+
+
+def _check_images(run: Run, sink: Tolerant) -> None:
+    size = run.camera_size
+    if size is not None and not 0 < size[0] * size[1] <= MAX_IMAGE_PIXELS:
+        sink.report(StreamError, f"{CHANNEL_BY_STREAM['camera_info'].topic} says {size[0]}x{size[1]} pixels; a "
+                                 f"format v1 frame has 1 to {MAX_IMAGE_PIXELS}")
+    if "image" not in run.streams:
+        return
+    bad = 0
+    for index in range(len(run.images)):
+        try:
+            run.image(index)
+        except ImageDecodeError as exc:
+            bad += 1
+            if bad <= _MAX_IMAGE_PROBLEMS:
+                sink.report(ImageDecodeError, exc.message)
+    if bad > _MAX_IMAGE_PROBLEMS:
+        sink.report(ImageDecodeError, f"{bad - _MAX_IMAGE_PROBLEMS} more of the {len(run.images)} images of "
+                                      f"{CHANNEL_BY_STREAM['image'].topic} do not decode")
+
+
+def _check_attachments(run: Run, sink: Tolerant) -> None:
+    """The attached domain parses and names every truth state and predicate, primitive and belief state; the
+    source configuration is JSON."""
+    config = run.attachments.get("source_config.json")
+    if config is not None:
+        try:
+            json.loads(config)
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            sink.report(FormatError, f"attachment source_config.json is not JSON ({exc})")
+    try:
+        domain = run.domain
+    except DomainError as exc:
+        sink.report(FormatError, f"attachment domain.yaml does not parse: {exc}")
+        return
+    if domain is None:
+        return
+    where = f"(domain {domain.name!r} v{domain.version}, attached)"
+    checks = []  # (stream, what, names found, names allowed)
+    truth = run.streams.get("truth")
+    if truth is not None and len(truth):
+        predicates = [c for c in truth.columns if isinstance(truth[c].dtype, pd.BooleanDtype)]
+        checks += [("truth", "states", set(truth["state"]), domain.state_names),
+                   ("truth", "predicates", set(predicates), domain.predicate_names)]
+        missing = sorted(set(domain.predicate_names) - set(predicates))
+        if missing:
+            sink.report(StreamError, f"{CHANNEL_BY_STREAM['truth'].topic} lacks predicates {missing} {where}")
+    primitive = run.streams.get("primitive")
+    if primitive is not None and len(primitive):
+        checks.append(("primitive", "primitive names", set(primitive["name"]), domain.actions))
+    belief = run.streams.get("belief")
+    if belief is not None and len(belief):
+        states = [c for c in belief.columns if c not in ("t_ns", "stamp_ns", "frame_id", "estimator", "estimate")]
+        checks += [("belief", "estimates", set(belief["estimate"]), domain.state_names),
+                   ("belief", "states", set(states), domain.state_names)]
+    for stream, what, found, allowed in checks:
+        unknown = sorted(found - set(allowed), key=str)
+        if unknown:
+            sink.report(StreamError, f"{CHANNEL_BY_STREAM[stream].topic} has {what} {unknown} that are not the "
+                                     f"domain's {where}")
 
 
 def default_recovered_path(path: Path) -> Path:
@@ -60,12 +126,17 @@ def default_recovered_path(path: Path) -> Path:
 
 @dataclass
 class Recovery:
+    """What :func:`recover` wrote: messages per topic, chunks kept and known lost, every problem of the source,
+    and ``lost``: each byte range it could not use, with the log times, chunks and messages it held."""
+
     source: Path
     target: Path
     messages: dict[str, int]
     chunks_kept: int
     chunks_skipped: int
     problems: list[Problem]
+    lost: list[Loss] = field(default_factory=list)
+    messages_lost: int | None = None  # from the source's summary statistics, when its summary is intact
 
 
 def _restore_lost_channels(scan: Scan) -> None:
@@ -124,16 +195,25 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
              for k, m in enumerate(ms)),
             key=lambda item: item[:3],
         )
+        seen = set()  # a duplicated stretch of the file holds the same messages twice: keep them once
         for _, cid, _, m in messages:
+            key = (cid, m.sequence, m.log_time, m.publish_time, m.data)
+            if key in seen:
+                continue
+            seen.add(key)
             writer.add_message(channel_ids[cid], m.log_time, m.data, m.publish_time, m.sequence)
             topic = scan.channels[cid].topic
             counts[topic] = counts.get(topic, 0) + 1
+        stats = scan.statistics if scan.summary_ok else None
+        lost_count = None if stats is None else max(0, stats.message_count - sum(counts.values()))
         writer.add_metadata("recovery", {
             "source": path.name,
             "complete": str(scan.complete).lower(),
-            "chunks_kept": str(scan.chunks - scan.chunks_skipped),
+            "chunks_kept": str(scan.chunks),
             "chunks_skipped": str(scan.chunks_skipped),
+            "messages_lost": "unknown" if lost_count is None else str(lost_count),
+            "lost": "; ".join(loss.describe() for loss in scan.lost),
             "problems": "; ".join(p.message for p in scan.problems),
         })
         writer.finish()
-    return Recovery(path, target, counts, scan.chunks - scan.chunks_skipped, scan.chunks_skipped, scan.problems)
+    return Recovery(path, target, counts, scan.chunks, scan.chunks_skipped, scan.problems, scan.lost, lost_count)

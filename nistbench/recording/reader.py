@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nistbench.errors import CorruptError, FormatError, ImageDecodeError, StreamError
+from nistbench.errors import CorruptError, DomainError, FormatError, ImageDecodeError, StreamError
+from nistbench.recording import cdr
 from nistbench.recording.cdr import DECODERS
 from nistbench.recording.metadata import RunInfo, TaskInfo
 from nistbench.recording.scan import Scan, Strict, scan_file
@@ -23,9 +24,12 @@ from nistbench.recording.schema import (
     CHANNEL_BY_STREAM,
     CHANNEL_BY_TOPIC,
     CHANNELS,
+    MAX_IMAGE_PIXELS,
+    MAX_RUN_SPAN_NS,
     MESSAGE_ENCODING,
     PROFILE,
     SCHEMA_ENCODING,
+    matches_definition,
 )
 
 
@@ -98,18 +102,48 @@ class Run:
         """The domain spec attached to the recording (``domain.yaml``), or None."""
         from nistbench.domain import parse_domain
 
-        text = self.attachments.get("domain.yaml")
-        return None if text is None else parse_domain(text.decode(), label=f"{self.path.name}:domain.yaml")
+        raw = self.attachments.get("domain.yaml")
+        if raw is None:
+            return None
+        try:
+            text = raw.decode()
+        except UnicodeDecodeError as exc:
+            raise DomainError(f"attachment domain.yaml is not UTF-8 text (byte {exc.start} is {raw[exc.start]:#04x})",
+                              path=self.path) from None
+        return parse_domain(text, label=f"{self.path.name}:domain.yaml")
+
+    @cached_property
+    def camera_size(self) -> tuple[int, int] | None:
+        """(width, height) of the camera frames as the run's camera_info says, or None without one."""
+        info = self.streams.get("camera_info")
+        if info is None or not len(info):
+            return None
+        return int(info["width"].iloc[0]), int(info["height"].iloc[0])
 
     def image(self, index: int) -> np.ndarray:
-        """Decode camera frame ``index`` to an (H, W, 3) uint8 RGB array."""
+        """Decode camera frame ``index`` to an (H, W, 3) uint8 RGB array.
+
+        The JPEG header is checked first (:func:`nistbench.recording.jpeg.check`: colour, the camera_info's size,
+        bounded), so a damaged or forged frame raises :class:`ImageDecodeError` without being decoded."""
         from nistbench.recording import jpeg
 
         row = self.images.iloc[index]
+        where = f"image {index} of {CHANNEL_BY_STREAM['image'].topic} (t={row['t_ns']} ns)"
+        if "jpeg" not in str(row["format"]).lower():
+            raise ImageDecodeError(f"{where} has format {row['format']!r}, not jpeg", path=self.path)
+        size = self.camera_size
+        if size is not None and not 0 < size[0] * size[1] <= MAX_IMAGE_PIXELS:
+            size = None  # the doctor reports the camera_info itself
+        try:
+            header = jpeg.check(row["data"], size)
+        except ValueError as exc:
+            raise ImageDecodeError(f"{where} does not decode as JPEG: {exc}", path=self.path) from None
         array = jpeg.decode(row["data"])
         if array is None:
-            raise ImageDecodeError(f"image {index} of {CHANNEL_BY_STREAM['image'].topic} "
-                                   f"(t={row['t_ns']} ns) does not decode as {row['format']}", path=self.path)
+            raise ImageDecodeError(f"{where} does not decode as {row['format']}", path=self.path)
+        if array.shape != (header.height, header.width, 3):
+            raise ImageDecodeError(f"{where} decodes to {array.shape[1]}x{array.shape[0]} pixels, not the "
+                                   f"{header.width}x{header.height} its header declares", path=self.path)
         return array
 
 
@@ -149,10 +183,24 @@ def decode(scan: Scan, sink: Strict, *, streams: tuple[str, ...] | None = None) 
                                      f"{channel.message_encoding}); format v1 expects {spec.schema!r} "
                                      f"({SCHEMA_ENCODING}, {MESSAGE_ENCODING})")
             continue
+        if not matches_definition(spec.schema, schema.data):
+            sink.report(FormatError, f"channel {channel.topic}: the text of schema {spec.schema!r} is not format "
+                                     "v1's definition (recordings_schema/msg)")
+            continue
+        if spec.stream in by_stream:
+            sink.report(FormatError, f"two channels have topic {channel.topic} (ids {by_stream[spec.stream]} "
+                                     f"and {cid})")
+            continue
         by_stream[spec.stream] = cid
     missing = [c.topic for c in CHANNELS if c.required and c.stream not in by_stream]
     if missing:
         sink.report(FormatError, f"required channel{'s' if len(missing) > 1 else ''} missing: {', '.join(missing)}")
+    undeclared = sorted(set(scan.messages) - set(scan.channels))
+    if undeclared:
+        count = sum(len(scan.messages[cid]) for cid in undeclared)
+        sink.report(CorruptError, f"{count} messages on channel id{'s' if len(undeclared) > 1 else ''} "
+                                  f"{', '.join(map(str, undeclared))}, which no channel record declares")
+    _time_span(sink, {stream: scan.messages.get(cid, []) for stream, cid in by_stream.items()})
 
     tables = {}
     for stream, cid in by_stream.items():
@@ -197,16 +245,23 @@ def _table(scan: Scan, sink: Strict, stream: str, messages: list) -> pd.DataFram
         except (ValueError, UnicodeDecodeError, struct.error) as exc:
             sink.report(CorruptError, f"message {k} of {spec.topic} (t={message.log_time} ns) does not decode: {exc}")
             return _empty(codec)
+    extra = _payload_excess(spec.schema, rows, messages)
+    if extra is not None:
+        k, n = extra
+        sink.report(CorruptError, f"message {k} of {spec.topic} (t={messages[k].log_time} ns) has {n} bytes after "
+                                  "its CDR payload" if n > 0 else
+                                  f"message {k} of {spec.topic} (t={messages[k].log_time} ns) does not decode: its "
+                                  f"CDR payload is {-n} bytes longer than the message")
     columns = ["stamp_ns", "frame_id", *codec.columns]
     df = pd.DataFrame.from_records(rows, columns=columns) if rows else _empty(codec)
     df.insert(0, "t_ns", np.array([m.log_time for m in messages[: len(df)]], dtype=np.int64))
     df["stamp_ns"] = df["stamp_ns"].astype(np.int64)
-    for column in ("t_ns", "stamp_ns"):
-        values = df[column].to_numpy()
-        back = np.flatnonzero(np.diff(values) < 0)
+    times = {"log time": df["t_ns"].to_numpy(), "header stamp": df["stamp_ns"].to_numpy(),
+             "publish time": np.array([m.publish_time for m in messages[: len(df)]], dtype=np.uint64)}
+    for kind, values in times.items():
+        back = np.flatnonzero(values[1:] < values[:-1])
         if back.size:
             k = int(back[0]) + 1
-            kind = "log time" if column == "t_ns" else "header stamp"
             sink.report(StreamError, f"{kind}s go backwards in {spec.topic} at message {k} "
                                      f"({values[k]} ns after {values[k - 1]} ns)")
     numeric = df.select_dtypes(include="number")
@@ -228,6 +283,79 @@ def _table(scan: Scan, sink: Strict, stream: str, messages: list) -> pd.DataFram
         df = pd.concat([df, pd.DataFrame.from_records(list(df.pop("probabilities")), index=df.index)
                         .astype(float)], axis=1)
     return df
+
+
+_YEAR_NS = 365.25 * 24 * 3600e9
+
+
+def _time_span(sink: Strict, messages: dict[str, list]) -> None:
+    """The log times of all streams lie within ``MAX_RUN_SPAN_NS``; otherwise name the stream that is off."""
+    ranges = {s: (ms[0].log_time, ms[-1].log_time) for s, ms in messages.items() if ms}
+    if not ranges or max(r[1] for r in ranges.values()) - min(r[0] for r in ranges.values()) <= MAX_RUN_SPAN_NS:
+        return
+    for stream, (first, last) in ranges.items():
+        if last - first > MAX_RUN_SPAN_NS:
+            sink.report(StreamError, f"log times of {CHANNEL_BY_STREAM[stream].topic} span "
+                                     f"{(last - first) / 3600e9:.1f} h ({first}..{last} ns); the streams of a run "
+                                     f"lie within {MAX_RUN_SPAN_NS / 3600e9:.0f} h")
+            return
+    median = float(np.median([r[0] for r in ranges.values()]))
+    stream = max(ranges, key=lambda s: abs(ranges[s][0] - median))
+    first, last = ranges[stream]
+    others = [r for s, r in ranges.items() if s != stream]
+    lo, hi = min(r[0] for r in others), max(r[1] for r in others)
+    gap = first - hi if first > hi else lo - last
+    sink.report(StreamError, f"log times of {CHANNEL_BY_STREAM[stream].topic} ({first}..{last} ns) are "
+                             f"{gap / _YEAR_NS:.1f} years ({gap / 3600e9:.0f} h) from the other streams' "
+                             f"({lo}..{hi} ns); the streams of a run lie within {MAX_RUN_SPAN_NS / 3600e9:.0f} h")
+
+
+def _stamped_size(frame_id: str, n: int) -> int:
+    """Bytes of a stamped n-vector message (encapsulation, stamp, frame id, padding, n float64)."""
+    head = 12 + len(frame_id.encode()) + 1
+    return 4 + head + (-head) % 8 + 8 * n
+
+
+# The CDR bytes of a decoded row, for the types whose size depends on more than the frame id.
+_ENCODE = {
+    "sensor_msgs/msg/CompressedImage": lambda r: cdr.encode_compressed_image(*r),
+    "sensor_msgs/msg/CameraInfo": lambda r: cdr.encode_camera_info(
+        r[0], r[1], height=r[2], width=r[3], distortion_model=r[4], d=r[5], k=r[6], r=r[7], p=r[8], binning_x=r[9],
+        binning_y=r[10], roi=r[11]),
+    "nistbench_msgs/msg/Primitive": lambda r: cdr.encode_primitive(*r),
+    "nistbench_msgs/msg/SymbolicState": lambda r: cdr.encode_symbolic_state(*r),
+    "nistbench_msgs/msg/Belief": lambda r: cdr.encode_belief(r[0], r[1], r[2], r[3], list(r[4]),
+                                                             list(r[4].values())),
+    "nistbench_msgs/msg/Decision": lambda r: cdr.encode_decision(*r),
+}
+_STAMPED = {"geometry_msgs/msg/PoseStamped": 7, "geometry_msgs/msg/TwistStamped": 6,
+            "geometry_msgs/msg/WrenchStamped": 6}
+
+
+def _payload_excess(schema: str, rows: list[tuple], messages: list) -> tuple[int, int] | None:
+    """(index, bytes) of the first message whose bytes go on after its CDR payload (or end before it), else None.
+
+    A decoder reads the fields it knows and stops, so the bytes it read are those of the row re-encoded."""
+    if schema in _STAMPED:
+        n, sizes = _STAMPED[schema], {}
+        for k, (row, message) in enumerate(zip(rows, messages)):
+            size = sizes.get(row[1])
+            if size is None:
+                size = sizes[row[1]] = _stamped_size(row[1], n)
+            if len(message.data) != size:
+                return k, len(message.data) - size
+        return None
+    encode = _ENCODE.get(schema)
+    if encode is None:
+        return None
+    for k, (row, message) in enumerate(zip(rows, messages)):
+        try:
+            size = len(encode(row))
+        except (ValueError, UnicodeEncodeError, struct.error):  # a row no writer can produce: the decode said
+            continue
+        if len(message.data) != size:
+            return k, len(message.data) - size
+    return None
 
 
 def _empty(codec) -> pd.DataFrame:

@@ -33,6 +33,20 @@ _QOS_TEMPLATE = (
 QOS_VOLATILE = _QOS_TEMPLATE.format(durability=2)
 QOS_TRANSIENT_LOCAL = _QOS_TEMPLATE.format(durability=1)
 
+# Limits of format v1, so a damaged or forged file costs bounded time and memory (recordings_schema/README.md,
+# "Reliability"). A v1 chunk holds at most 1 MiB of records plus the one message that crossed that mark, and the
+# largest message is a camera frame, itself bounded by MAX_IMAGE_PIXELS (a 4096 x 4096 noise JPEG at quality 100
+# is 32 MiB): 64 MiB is a chunk no v1 writer produces.
+MAX_CHUNK_BYTES = 64 << 20
+# Every record costs its reader the same however well it compresses: a chunk holds at most one record per byte of
+# its compressed data (a run whose every value is constant, at 1 kHz, needs 5.7 bytes per message at zstd level 19).
+MAX_RECORDS_PER_COMPRESSED_BYTE = 1
+MAX_IMAGE_PIXELS = 4096 * 4096  # width x height of one camera frame (48 MiB decoded)
+# A Huffman-coded JPEG spends at least 2 bits on every 8 x 8 block of every component (a DC code and an end of
+# block), so a frame of N bytes holds at most 256 N pixels; a header promising more is forged or truncated.
+MAX_JPEG_PIXELS_PER_BYTE = 256
+MAX_RUN_SPAN_NS = 24 * 3600 * 10**9  # the log times of all the streams of one run lie within a day
+
 
 @dataclass(frozen=True)
 class ChannelSpec:
@@ -144,3 +158,24 @@ def message_definition(type_name: str) -> str:
     for pkg, dep_name in seen:
         parts.append("=" * 80 + f"\nMSG: {pkg}/{dep_name}\n" + _definition(pkg, dep_name).rstrip("\n"))
     return "\n".join(parts) + "\n"
+
+
+def definition_fields(text: str) -> tuple[str, ...]:
+    """The lines of a ``ros2msg`` text that carry meaning: comments, blank lines and spacing removed (two ROS 2
+    distributions ship the same types with other comments)."""
+    lines = (" ".join(line.split("#", 1)[0].split()) for line in text.splitlines())
+    return tuple(line for line in lines if line)
+
+
+@cache
+def _expected_fields(type_name: str) -> tuple[str, ...]:
+    return definition_fields(message_definition(type_name))
+
+
+def matches_definition(type_name: str, data: bytes) -> bool:
+    """Whether schema text ``data`` defines ``type_name`` (a v1 type) as format v1 does, comments aside."""
+    try:
+        text = data.decode()
+    except UnicodeDecodeError:
+        return False
+    return definition_fields(text) == _expected_fields(type_name)
