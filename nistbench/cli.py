@@ -3,6 +3,11 @@
 Every command runs inside :meth:`_Handled.invoke`, the root group's: a :class:`NistbenchError` is one line on
 stderr and exit 2, Ctrl-C is one line (``interrupted``, plus what the command kept) and exit 130, anything else
 is a bug and keeps its traceback. Warnings are ``logging`` records of the ``nistbench`` loggers, rendered on stderr.
+
+Both consoles print text as it is (``markup=False``): paths, run ids, task names and error messages may hold
+``[...]``, which rich markup would eat or fail on. Styled words are :class:`rich.text.Text` parts (``_styled``).
+Commands that write into a folder hold its lock (:mod:`nistbench.lock`) for the command's life: ``record`` its
+dataset, ``eval`` and ``online`` their results folder, ``label`` its label set (taken in ``labels.labeler.label``).
 """
 
 from __future__ import annotations
@@ -28,13 +33,27 @@ from nistbench.errors import FormatError, NistbenchError
 
 log = logging.getLogger(__name__)
 _WIDTH = None if sys.stdout.isatty() else 140  # rich would wrap piped output at 80 columns
-out = Console(width=_WIDTH)
-err = Console(stderr=True, width=None if sys.stderr.isatty() else 160)
+out = Console(width=_WIDTH, markup=False)
+err = Console(stderr=True, width=None if sys.stderr.isatty() else 160, markup=False)
 _kept: ContextVar[str | None] = ContextVar("nistbench_kept_on_interrupt", default=None)
 
 
+def _styled(*parts: str | tuple[str, str]) -> Text:
+    """A line of plain strings and (text, style) parts; nothing in it is read as markup."""
+    return Text.assemble(*parts)
+
+
+def _error(prefix: str, message: str) -> None:
+    err.print(_styled((prefix, "bold red"), " ", message), highlight=False, soft_wrap=True)
+
+
+def _say(message) -> None:
+    """The ``log``/``say`` callback handed to library functions: each message as one plain line."""
+    out.print(str(message))
+
+
 def _fail(exc: NistbenchError) -> None:
-    err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    _error("error:", str(exc))
     raise typer.Exit(2)
 
 
@@ -121,9 +140,20 @@ def record(
     overwrite: Annotated[bool, typer.Option(help="Rewrite runs that exist.")] = False,
 ) -> None:
     """Record runs into a dataset: simulated insertions (default) or the scripted stand-in."""
-    from nistbench.dataset import Dataset
+    from nistbench.dataset.manifest import check_manifest_owner
+    from nistbench.lock import folder_lock
 
     _on_interrupt(f"finished runs in {out_dir} are kept; the same command resumes")
+    check_manifest_owner(out_dir)  # before the lock creates the folder or anything is recorded
+    with folder_lock(out_dir):  # the whole command: recording and the manifest (sim: record_dataset takes it too)
+        _record(out_dir, source, definition, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
+                runs, seed, overwrite)
+
+
+def _record(out_dir, source, definition, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
+            runs, seed, overwrite) -> None:
+    from nistbench.dataset import Dataset
+
     if source is Source.scripted:
         from nistbench.sources.scripted import record_dataset
 
@@ -202,8 +232,8 @@ def _run_info(path: Path) -> None:
             raise
         raise FormatError(f"{exc.message}; {doctor_hint}", path=exc.path) from None
     i = s.info
-    out.print(f"[bold]{path}[/]  run [cyan]{i.run_id}[/]  task [cyan]{i.task}[/]  source {i.source}  "
-              f"seed {i.seed}  outcome [bold]{i.outcome}[/]")
+    out.print(_styled((str(path), "bold"), "  run ", (str(i.run_id), "cyan"), "  task ", (str(i.task), "cyan"),
+                      f"  source {i.source}  seed {i.seed}  outcome ", (str(i.outcome), "bold")))
     out.print(f"duration {s.duration_s:.2f} s  frames {s.frames}  size {s.size_bytes / 1e6:.2f} MB  "
               f"format v{i.format_version}  toolkit {i.toolkit_version}")
     if s.task is not None:
@@ -228,8 +258,8 @@ def _dataset_info(path: Path) -> None:
     from nistbench.dataset import Dataset
 
     m = Dataset.open(path, progress=True).manifest
-    out.print(f"[bold]{path}[/]  {len(m)} runs, {m['duration_s'].sum() / 60:.1f} min, {int(m['frames'].sum())} "
-              f"frames, {m['size_bytes'].sum() / 1e6:.1f} MB")
+    out.print(_styled((str(path), "bold"), f"  {len(m)} runs, {m['duration_s'].sum() / 60:.1f} min, "
+                      f"{int(m['frames'].sum())} frames, {m['size_bytes'].sum() / 1e6:.1f} MB"))
     table = Table("task", "runs", "success", "failure", "other", "mean duration (s)", "frames")
     for task, g in m.groupby("task", sort=True):
         table.add_row(task, str(len(g)), str(int((g.outcome == "success").sum())),
@@ -261,11 +291,11 @@ def doctor(
         report = doc.check(path)
     if report.ok:
         run = report.run
-        out.print(f"[green]ok[/] {report.path}: run {run.run_id}, {run.duration_s:.2f} s, "
-                  f"{len(run.streams.get('image', []))} frames, outcome {run.info.outcome}")
+        out.print(_styled(("ok", "green"), f" {report.path}: run {run.run_id}, {run.duration_s:.2f} s, "
+                          f"{len(run.streams.get('image', []))} frames, outcome {run.info.outcome}"))
         return
     for p in report.problems:
-        err.print(f"[bold red]error:[/] {report.path}: {p.message}", highlight=False, soft_wrap=True)
+        _error("error:", f"{report.path}: {p.message}")
     raise typer.Exit(2)
 
 
@@ -374,14 +404,17 @@ def eval_(
 ) -> None:
     """Train and score every method on every fold of a protocol and seed; write tables, plots and the
     configuration."""
-    from nistbench.bench.evaluate import EvalConfig, evaluate
+    from nistbench.bench.evaluate import EvalConfig, default_out, evaluate
+    from nistbench.lock import folder_lock
 
     _on_interrupt("finished cells are kept; run the same command again to resume")
     config = EvalConfig(dataset=str(dataset), protocol=protocol,
                         methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods else (),
                         labels=labels, labels_root=str(root), splits=str(splits_file) if splits_file else None,
                         backbone=backbone, seeds=seeds)
-    path = evaluate(config, out=out_dir, jobs=jobs, rerun=rerun, progress=True, log=out.print)
+    target = out_dir or default_out(config)
+    with folder_lock(target):
+        path = evaluate(config, out=target, jobs=jobs, rerun=rerun, progress=True, log=_say)
     import pandas as pd
 
     summ = pd.read_csv(path / "summary.csv")
@@ -422,7 +455,7 @@ def efficiency(
     config = EvalConfig(dataset=str(dataset), protocol=protocol,
                         methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods
                         else CURVE_METHODS, labels=labels, labels_root=str(root), backbone=backbone, seeds=seeds)
-    path = run_efficiency(config, parse_sizes(sizes), results=results, jobs=jobs, progress=True, log=out.print)
+    path = run_efficiency(config, parse_sizes(sizes), results=results, jobs=jobs, progress=True, log=_say)
     out.print(f"wrote {path}/{protocol}.csv, .md and .png")
 
 
@@ -464,7 +497,10 @@ def online(
                           labels_root=str(root), backbone=backbone, quick=quick,
                           time_limit_s=30.0 if quick and time_limit == 60.0 else time_limit, params=params)
     path = out_dir or Path("benchmarks/results") / dataset.name / ("online-quick" if quick else "online")
-    result = run_online(config, path, jobs=jobs, rerun=rerun, progress=True)
+    from nistbench.lock import folder_lock
+
+    with folder_lock(path):
+        result = run_online(config, path, jobs=jobs, rerun=rerun, progress=True)
     import pandas as pd
 
     from nistbench.online.report import success_table
@@ -492,15 +528,14 @@ def regression(
     from nistbench.bench.regression import run_regression
 
     _on_interrupt(f"the dataset, labels and results in {work} are kept; the same command resumes")
-    r = run_regression(work, jobs=jobs, refresh=refresh, progress=True, log=out.print)
+    r = run_regression(work, jobs=jobs, refresh=refresh, progress=True, log=_say)
     table = Table("method", "metric", "expected", "measured", "delta", "", title="nist-sim-ci regression")
     for row in r.table.itertuples():
         table.add_row(row.method, row.metric, f"{row.expected}", f"{row.measured}", f"{row.delta:+.4f}"
                       if row.delta is not None and row.delta == row.delta else "-", "ok" if row.ok else "MOVED")
     out.print(table)
     if r.failed:
-        err.print(f"[bold red]regression:[/] {len(r.failed)} number(s) moved beyond the tolerance: "
-                  + "; ".join(r.failed), highlight=False, soft_wrap=True)
+        _error("regression:", f"{len(r.failed)} number(s) moved beyond the tolerance: " + "; ".join(r.failed))
         raise typer.Exit(1)
     out.print("every method within tolerance")
 
@@ -526,7 +561,7 @@ def label_(
 
     _on_interrupt("every change was already saved")
     label(dataset, annotator=annotator, root=root, run=run, prelabel=prelabel, connect=connect,
-          headless=headless, say=out.print)
+          headless=headless, say=_say)
 
 
 labels_app = typer.Typer(help="Label sets: write from ground truth, check, compare annotators.",
@@ -577,11 +612,11 @@ def labels_check(
     labelset = _labelset(root, dataset, annotator)
     problems = check(ds, labelset.folder, load_domain(domain))
     if not problems:
-        out.print(f"[green]ok[/] {labelset.folder}: {len(ds.run_ids)} runs labelled, no problems")
+        out.print(_styled(("ok", "green"), f" {labelset.folder}: {len(ds.run_ids)} runs labelled, no problems"))
         return
     for run_id, found in problems.items():
         for p in found:
-            err.print(f"[bold red]error:[/] {run_id}: {p}", highlight=False, soft_wrap=True)
+            _error("error:", f"{run_id}: {p}")
     raise typer.Exit(2)
 
 
@@ -631,7 +666,7 @@ def backbone_pretrain(
 
     _on_interrupt(f"recorded pretraining runs in {data} are kept; the same command resumes")
     path = pretrain_backbone(out_path, dataset_dir=data, config=SimCLRConfig(epochs=epochs), jobs=jobs,
-                             progress=True, log=out.print)
+                             progress=True, log=_say)
     out.print(f"wrote {path}")
 
 

@@ -58,6 +58,33 @@ def build_manifest(root: str | Path, *, previous: pd.DataFrame | None = None, pr
                       "mtime_ns": "int64", "format_version": "int64"})
 
 
+_OWN_COLUMNS = frozenset({"run_id", "path", "size_bytes", "mtime_ns"})  # what a manifest's reuse relies on
+
+
+def check_manifest_owner(root: str | Path) -> None:
+    """Refuse a folder whose ``manifest.parquet`` nistbench did not write (a user's own table): recording into
+    it or opening it would replace that file. A manifest that does not read at all, in a folder with runs, is
+    a damaged copy of the derived one and is rebuilt."""
+    root = Path(root)
+    path = root / MANIFEST_FILE
+    if not path.exists():
+        return
+    try:
+        import pyarrow.parquet as pq
+
+        names = set(pq.read_schema(path).names)
+    except Exception:  # noqa: BLE001 - not Parquet, or damaged
+        names = None
+    if names is not None and _OWN_COLUMNS <= names:
+        return
+    if names is None and any((root / RUNS_DIR).glob("*.mcap")):
+        return
+    what = ("not a Parquet file" if names is None else
+            f"columns {', '.join(sorted(names)[:6])}{', ...' if len(names) > 6 else ''}")
+    raise DatasetError(f"{MANIFEST_FILE} here is not a nistbench dataset manifest ({what}) and would be "
+                       f"overwritten; move it away or use another folder", path=root)
+
+
 @dataclass
 class Dataset:
     """An opened dataset: its root folder and its (fresh) manifest."""
@@ -73,6 +100,7 @@ class Dataset:
             raise DatasetError("no such dataset folder", path=root)
         if not (root / RUNS_DIR).is_dir() or not any((root / RUNS_DIR).glob("*.mcap")):
             raise DatasetError(f"no runs: expected {RUNS_DIR}/<run_id>.mcap files", path=root)
+        check_manifest_owner(root)
         manifest_path = root / MANIFEST_FILE
         previous = None
         if manifest_path.exists():
@@ -119,4 +147,4 @@ def run_path(root: str | Path, run_id: str) -> Path:
     return Path(root) / RUNS_DIR / f"{run_id}.mcap"
 
 
-__all__ = ["Dataset", "build_manifest", "run_path"]
+__all__ = ["Dataset", "build_manifest", "check_manifest_owner", "run_path"]

@@ -7,9 +7,12 @@ presses keys here. Labels live in Python (``LabelSession``) and are saved after 
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -213,13 +216,43 @@ def terminal_keys(stream=None) -> Iterator[str]:
         termios.tcsetattr(fd, termios.TCSADRAIN, old)
 
 
+@contextmanager
+def _stopped_by_signals(say: Callable[[str], None]) -> Iterator[None]:
+    """SIGTERM and SIGHUP end the labeler like Ctrl-C does: the ``with`` block unwinds (its ``finally`` closes
+    the viewer this spawned) and the process exits 128 + the signal (143, 129). Python's default for them is
+    to die on the spot, leaving the viewer listening. Only in the main thread (where signals are handled)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    wanted = [s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s is not None]
+
+    def stop(signum, frame):
+        for s in wanted:  # a second signal must not cut the viewer's shutdown short
+            signal.signal(s, signal.SIG_IGN)
+        try:
+            say(f"stopped by {signal.Signals(signum).name}: every change was already saved")
+        except OSError:  # the terminal is gone (SIGHUP)
+            pass
+        raise SystemExit(128 + signum)
+
+    previous = {s: signal.signal(s, stop) for s in wanted}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
 def label(dataset_path: str | Path, *, annotator: str, root: str | Path = "labels", run: str | None = None,
           prelabel: str | None = None, connect: str | None = None, headless: bool = False,
           keys: Iterable[str] | None = None, say: Callable[[str], None] = print):
-    """Open the viewer and label ``run`` (or every run, from the first without labels)."""
+    """Open the viewer and label ``run`` (or every run, from the first without labels). The label folder is
+    locked for the session (a second labeler on it stops with one line naming this one); SIGTERM or SIGHUP
+    close the spawned viewer and exit 143 or 129."""
     from nistbench.dataset import Dataset
     from nistbench.domain import load_domain
     from nistbench.labels.viewer import Viewer
+    from nistbench.lock import folder_lock
 
     ds = Dataset.open(dataset_path)
     if run is not None and run not in ds.run_ids:
@@ -227,14 +260,15 @@ def label(dataset_path: str | Path, *, annotator: str, root: str | Path = "label
                          f"{', ...' if len(ds.run_ids) > 5 else ''})")
     labelset = LabelSet(Path(root) / ds.name / annotator)
     domain = load_domain()
-    viewer = Viewer.connect(connect) if connect else Viewer.spawn(headless=headless)
-    try:
-        labeler = Labeler(ds, labelset, domain, viewer, run_ids=ds.run_ids, prelabel=prelabel, say=say)
-        first = ds.run_ids.index(run) if run else next(
-            (i for i, r in enumerate(ds.run_ids) if not labelset.path(r).exists()), 0)
-        labeler.open_run(first)
-        labeler.run(keys if keys is not None else terminal_keys())
-    finally:
-        if not connect:
-            viewer.close()
+    with folder_lock(labelset.folder), _stopped_by_signals(say):
+        viewer = Viewer.connect(connect) if connect else Viewer.spawn(headless=headless)
+        try:
+            labeler = Labeler(ds, labelset, domain, viewer, run_ids=ds.run_ids, prelabel=prelabel, say=say)
+            first = ds.run_ids.index(run) if run else next(
+                (i for i, r in enumerate(ds.run_ids) if not labelset.path(r).exists()), 0)
+            labeler.open_run(first)
+            labeler.run(keys if keys is not None else terminal_keys())
+        finally:
+            if not connect:
+                viewer.close()
     return labeler

@@ -176,18 +176,35 @@ class RecordSummary:
 
 
 def _record_one(out_dir: str, run_id: str, task: str, seed: int, sim: dict, overwrite: bool) -> dict:
-    """Worker: record one run (its own process when --jobs > 1; plants are reused within the process)."""
+    """Worker: record one run (its own process when --jobs > 1; plants are reused within the process). A
+    leftover ``.partial`` was deleted by the command holding the folder's lock before any worker started, so
+    one found here belongs to another writer: the Recorder refuses it rather than write over it."""
     from nistbench.dataset.manifest import run_path
-    from nistbench.recording import partial_path
     from nistbench.sim.run import simulate_run
 
     path = run_path(out_dir, run_id)
-    stale = partial_path(path).exists()  # an interrupted run: recorded again from its seed
     r = simulate_run(path, run_id=run_id, task=task, seed=seed, config=SimConfig.from_dict(sim),
-                     overwrite=overwrite or stale)
+                     overwrite=overwrite)
     return {"run_id": run_id, "task": task, "seed": seed, "outcome": r.outcome, "reason": r.reason,
             "duration_s": r.duration_s, "wall_s": r.wall_s, "bytes": path.stat().st_size,
             "truth_jumps": r.truth_jumps}
+
+
+def _clear_partials(out_dir: Path, run_ids: list[str]) -> list[str]:
+    """Delete the ``.partial`` files of these runs: with the folder locked, every one is a dead writer's (an
+    interrupted or killed recording), garbage to redo from its seed. Returns the run ids cleared."""
+    from nistbench.dataset.manifest import run_path
+    from nistbench.recording import partial_path
+
+    cleared = []
+    for run_id in run_ids:
+        partial = partial_path(run_path(out_dir, run_id))
+        try:
+            partial.unlink()
+        except FileNotFoundError:
+            continue
+        cleared.append(run_id)
+    return cleared
 
 
 def _kept(path: Path, run_id: str, task: str, seed: int) -> dict:
@@ -202,17 +219,30 @@ def _kept(path: Path, run_id: str, task: str, seed: int) -> dict:
 def record_dataset(out_dir: str | Path, definition: DatasetDefinition, *, jobs: int = 1, overwrite: bool = False,
                    progress: bool = False) -> RecordSummary:
     """Record every run of ``definition`` into ``out_dir``; finished runs are kept unless ``overwrite``, a
-    half-written one (``.partial``) is redone. ``jobs`` worker processes. Ctrl-C keeps every finished run."""
-    from nistbench.dataset.manifest import run_path
-    from nistbench.progress import track
-    from nistbench.sim import gl
+    half-written one (``.partial``) is redone. ``jobs`` worker processes. Ctrl-C keeps every finished run.
+
+    The folder's lock (:mod:`nistbench.lock`) is held throughout: a second recording into it stops with one
+    line naming this one, and the ``.partial`` files found at the start are known to be dead writers'."""
+    from nistbench.lock import folder_lock
 
     out_dir = Path(out_dir)
     if jobs < 1:
         raise SimError(f"--jobs must be at least 1, got {jobs}")
+    with folder_lock(out_dir):
+        return _record_locked(out_dir, definition, jobs=jobs, overwrite=overwrite, progress=progress)
+
+
+def _record_locked(out_dir: Path, definition: DatasetDefinition, *, jobs: int, overwrite: bool,
+                   progress: bool) -> RecordSummary:
+    from nistbench.dataset.manifest import check_manifest_owner, run_path
+    from nistbench.progress import track
+    from nistbench.sim import gl
+
+    check_manifest_owner(out_dir)
     stored = _check_folder(out_dir, definition, overwrite=overwrite)
     gl.check_rendering()  # a missing GL backend fails here, before any run starts
     _write_definition(out_dir, stored)
+    _clear_partials(out_dir, [run_id for run_id, _, _ in definition.runs()])
     todo, kept = [], []
     for run_id, task, seed in definition.runs():
         path = run_path(out_dir, run_id)
@@ -228,7 +258,8 @@ def record_dataset(out_dir: str | Path, definition: DatasetDefinition, *, jobs: 
             written.append(_record_one(*a))
     else:
         # Ctrl-C or a failed run stops the pool: runs in progress are killed and leave a .partial file, which
-        # the next recording redoes; finished runs are complete files and stay.
+        # the next recording deletes and redoes; finished runs are complete files and stay. Workers die with
+        # this process (nistbench.workers), so none outlives the lock.
         with process_pool(min(jobs, len(args)), initializer=ignore_sigint) as pool:
             futures = [pool.submit(_record_one, *a) for a in args]
             for f in track(cf.as_completed(futures), f"recording {definition.name}", total=len(futures),
