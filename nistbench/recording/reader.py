@@ -238,6 +238,11 @@ def _metadata(scan: Scan, sink: Strict) -> tuple[RunInfo | None, TaskInfo | None
 def _table(scan: Scan, sink: Strict, stream: str, messages: list) -> pd.DataFrame:
     spec = CHANNEL_BY_STREAM[stream]
     codec = DECODERS[spec.schema]
+    late = next((k for k, m in enumerate(messages) if m.log_time > _INT64_MAX), None)
+    if late is not None:  # t_ns is int64 ns since 1970: it ends in 2262
+        sink.report(StreamError, f"message {late} of {spec.topic} has log time {messages[late].log_time} ns, past "
+                                 "the int64 nanoseconds of year 2262")
+        return _empty(codec)
     rows = []
     for k, message in enumerate(messages):
         try:
@@ -286,6 +291,7 @@ def _table(scan: Scan, sink: Strict, stream: str, messages: list) -> pd.DataFram
 
 
 _YEAR_NS = 365.25 * 24 * 3600e9
+_INT64_MAX = 2**63 - 1
 
 
 def _time_span(sink: Strict, messages: dict[str, list]) -> None:

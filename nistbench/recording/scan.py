@@ -197,9 +197,10 @@ def decompress(compression: str, data: bytes, size: int) -> bytes:
         raise
     except Exception as exc:  # zstandard.ZstdError, RuntimeError of lz4: the compressed bytes are damaged
         raise _Damage(f"does not decompress ({exc})") from None
-    if len(raw) != size:
-        raise _Damage(f"decompresses to {'more than ' if len(raw) > size else ''}{len(raw)} bytes, not the "
-                      f"{size} it declares")
+    if len(raw) > size:
+        raise _Damage(f"decompresses to more than the {size} bytes it declares (stopped there)")
+    if len(raw) < size:
+        raise _Damage(f"decompresses to {len(raw)} bytes, not the {size} it declares")
     return raw
 
 

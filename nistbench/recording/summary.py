@@ -7,12 +7,13 @@
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.reader import SeekingReader
 
-from nistbench.errors import FileMissingError, FormatError, NotMcapError, RecordingError, TruncatedError
+from nistbench.errors import CorruptError, FileMissingError, FormatError, NotMcapError, RecordingError, TruncatedError
 from nistbench.recording.metadata import RunInfo, TaskInfo
 from nistbench.recording.scan import MAGIC
 from nistbench.recording.schema import CHANNEL_BY_STREAM, CHANNEL_BY_TOPIC, CHANNELS, MESSAGE_ENCODING, SCHEMA_ENCODING
@@ -81,6 +82,28 @@ def content_key(path: Path) -> str:
     return f"{size}-{data_crc:08x}-{summary_crc:08x}"
 
 
+def check_summary_crc(path: Path) -> None:
+    """Refuse a summary section whose CRC (in the footer) does not match: a damaged summary shows wrong schema
+    names and counts. Reads the summary and the footer only."""
+    size = path.stat().st_size
+    footer_at = size - len(MAGIC) - _FOOTER_LEN
+    with open(path, "rb") as f:
+        f.seek(footer_at)
+        footer = f.read(_FOOTER_LEN)
+        summary_start, _, summary_crc = struct.unpack_from("<QQI", footer, 9)
+        if not summary_crc:
+            return
+        begin = summary_start or footer_at
+        if not len(MAGIC) <= begin <= footer_at:
+            raise CorruptError(f"footer says the summary starts at byte {summary_start}, outside the file; run "
+                               f"`nistbench doctor {path}`", path=path)
+        f.seek(begin)
+        summary = f.read(footer_at - begin)
+    if zlib.crc32(footer[:-4], zlib.crc32(summary)) != summary_crc:
+        raise CorruptError(f"summary section CRC does not match: the summary is damaged; `nistbench doctor {path} "
+                           "--recover` rewrites it", path=path)
+
+
 def summarize(path: str | Path) -> RunSummary:
     """Metadata, channel counts and time range of a recording, from its summary. Raises RecordingError."""
     path = Path(path)
@@ -90,6 +113,7 @@ def summarize(path: str | Path) -> RunSummary:
         if f.read(8) != MAGIC:
             raise NotMcapError("not an MCAP file (no MCAP magic at the start)", path=path)
     key = content_key(path)
+    check_summary_crc(path)
     try:
         with open(path, "rb") as f:
             reader = SeekingReader(f)
