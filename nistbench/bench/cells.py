@@ -1,11 +1,11 @@
 """One eval cell: a method fitted on a fold's training runs with one seed and scored on its test runs, and its
 file (gzipped JSON named ``<method>__fold<k>[-task]__seed<s>``).
 
-A cell holds its ``key`` (``evaluate.cell_key``: everything its result depends on, including the digest of this
+A cell holds its ``key`` (``plan.cell_key``: everything its result depends on, including the digest of this
 module's code and the method's), so a rerun keeps a finished cell whose key is unchanged and redoes the rest. The
 unit of work is a fold (``run_fold``): one process fits the fold's cells one after the other, so the parts the
 methods share (features, predicate classifiers) are computed once (``nistbench.store.Memo``). The harness
-(``evaluate``) plans and schedules cells; the report reads them.
+(``plan`` and ``evaluate``) plans and schedules cells; the report reads them.
 """
 
 from __future__ import annotations
@@ -26,8 +26,14 @@ if TYPE_CHECKING:
     from nistbench.bench.evaluate import EvalConfig
 
 
+def fold_label(fold: dict) -> str:
+    """A fold's name: ``fold<k>``, with the held-out task under leave-one-task-out (whose folds are numbered
+    within each task)."""
+    return f"fold{fold['fold']:02d}" + (f"-{fold['task']}" if "task" in fold else "")
+
+
 def cell_name(method: str, fold: dict, seed: int) -> str:
-    return f"{method}__fold{fold['fold']:02d}" + (f"-{fold['task']}" if "task" in fold else "") + f"__seed{seed}"
+    return f"{method}__{fold_label(fold)}__seed{seed}"
 
 
 def write_cell(path: Path, cell: dict) -> Path:
@@ -55,17 +61,18 @@ def constructor(method: str, config: EvalConfig, seed: int) -> dict:
     return params
 
 
-_TABLE: pd.DataFrame | None = None  # the frames table in a worker process
-
-
-def init_worker(table_path: str) -> None:
-    global _TABLE
+def init_worker() -> None:
+    """A worker process computes one fold at a time on one core: the workers are the parallelism."""
     import torch
     from threadpoolctl import threadpool_limits
 
-    torch.set_num_threads(1)  # one core per cell: jobs cells share the machine's cores
+    torch.set_num_threads(1)
     threadpool_limits(1)  # numpy's BLAS too (scikit-learn's logistic regressions)
-    _TABLE = pd.read_parquet(table_path)
+
+
+def save_table(table: pd.DataFrame, path: Path) -> None:
+    """The frames table as it travels to worker processes (``executors.Shared``)."""
+    table.to_parquet(path)
 
 
 def fold_frames(table: pd.DataFrame, fold: dict) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
@@ -119,14 +126,10 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, s
 
 
 def run_fold(table: pd.DataFrame, fold: dict, cells: list[tuple[int, str, str]], config: EvalConfig,
-              cells_dir: str) -> int:
+             cells_dir: str) -> int:
     """A fold's cells ((seed, method, key) in seed order), one after the other; each is written as soon as it
     is done, so a failure later in the fold keeps the cells before it."""
     for seed, m, key in cells:
         write_cell(Path(cells_dir) / f"{cell_name(m, fold, seed)}.json.gz",
                    {"key": key, **run_cell(table, m, fold, config, seed)})
     return len(cells)
-
-
-def worker_fold(fold: dict, cells: list[tuple[int, str, str]], config: EvalConfig, cells_dir: str) -> int:
-    return run_fold(_TABLE, fold, cells, config, cells_dir)

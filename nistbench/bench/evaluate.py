@@ -17,7 +17,6 @@ written to ``OUT/config.json`` with the split ids in ``OUT/splits.json``.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field
@@ -28,10 +27,11 @@ import pandas as pd
 
 from nistbench import __version__, store
 from nistbench.atomic import write_atomic
+from nistbench.bench import plan
 from nistbench.bench import splits as sp
-from nistbench.bench.cells import cell_name, constructor, init_worker, run_fold, stored_key, worker_fold
+from nistbench.bench.cells import constructor, init_worker, run_fold, save_table, stored_key
 from nistbench.errors import EvalError, NistbenchError
-from nistbench.workers import process_pool
+from nistbench.executors import Shared, Task, run_tasks
 
 FORMAT = "nistbench-eval/1"
 
@@ -177,11 +177,6 @@ def _code_digest(methods) -> str:
     return store.code_digest("nistbench.bench.cells", *estimators)
 
 
-def cell_key(prep: Prepared, method: str, fold: dict, seed: int) -> str:
-    """The key of one cell: its method's configuration, the fold's run ids and the training seed."""
-    return store.key(prep.keys[method], fold, seed)
-
-
 def _parameters(method: str, config: EvalConfig) -> dict:
     from nistbench.estimation.base import create
 
@@ -226,37 +221,17 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
     write_atomic(out / "config.json", json.dumps({k: v for k, v in prep.resolved.items() if k != "folds"},
                                                  indent=1, default=str))
     write_atomic(out / "splits.json", json.dumps({"protocol": config.protocol, "folds": prep.folds}, indent=1))
-    todo, kept = [], 0
-    for fold in prep.folds:
-        cells = []
-        for seed in config.seed_values:
-            for method in config.methods:
-                key = cell_key(prep, method, fold, seed)
-                path = cells_dir / f"{cell_name(method, fold, seed)}.json.gz"
-                if not rerun and path.exists() and stored_key(path) == key:
-                    kept += 1
-                else:
-                    cells.append((seed, method, key))
-        if cells:
-            todo.append((fold, cells))
-    if log and kept:
-        log(f"{kept} finished cell(s) kept (--rerun to redo them)")
-
-    label = f"benchmark folds ({sum(len(c) for _, c in todo)} cells)"
-    if todo and jobs > 1:
-        import tempfile
-
-        with tempfile.TemporaryDirectory() as tmp:
-            table_path = str(Path(tmp) / "frames.parquet")
-            prep.table.to_parquet(table_path)
-            # a failed cell or Ctrl-C stops the pool: the cells already written stay
-            with process_pool(jobs, initializer=init_worker, initargs=(table_path,)) as pool:
-                futures = [pool.submit(worker_fold, f, c, config, str(cells_dir)) for f, c in todo]
-                for fut in track(cf.as_completed(futures), label, total=len(futures), enabled=progress):
-                    fut.result()
-    else:
-        for fold, cells in track(todo, label, total=len(todo), enabled=progress):
-            run_fold(prep.table, fold, cells, config, str(cells_dir))
-    write_report(out, prep.resolved, [cells_dir / f"{cell_name(m, f, s)}.json.gz" for s in config.seed_values
-                                      for f in prep.folds for m in config.methods])
+    planned = plan.plan_cells(prep.folds, config.methods, config.seed_values, prep.keys)
+    todo = plan.pending(planned, stored_key, cells_dir, rerun=rerun)
+    if log and len(planned) > len(todo):
+        log(f"{len(planned) - len(todo)} finished cell(s) kept (--rerun to redo them)")
+    tasks = [Task(plan.fold_label(fold), run_fold,
+                  (fold, [(c.seed, c.method, c.key) for c in cells], config, str(cells_dir)))
+             for fold, cells in plan.by_fold(todo)]
+    shared = Shared(prep.table, save=save_table, load=pd.read_parquet, suffix=".parquet")
+    # a failed cell or Ctrl-C stops the workers: the cells already written stay
+    work = run_tasks(tasks, jobs=jobs, shared=shared, initializer=init_worker)
+    for _ in track(work, f"benchmark folds ({len(todo)} cells)", total=len(tasks), enabled=progress):
+        pass
+    write_report(out, prep.resolved, [c.path(cells_dir) for c in planned])
     return out

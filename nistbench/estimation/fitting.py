@@ -33,10 +33,9 @@ def labelled_frames(dataset, labels: str | Path, *, annotator_root: Path = Path(
     ``annotator_root/<dataset>/``, or a folder); refuses a dataset with unlabelled runs, naming them."""
     from nistbench.dataset import frames
     from nistbench.labels import LabelSet
+    from nistbench.labels.labelset import label_folder
 
-    folder = Path(labels)
-    if not folder.is_dir():
-        folder = annotator_root / dataset.name / str(labels)
+    folder = label_folder(labels, dataset.name, annotator_root)
     labelset = LabelSet(folder)
     have = set(labelset.run_ids())
     missing = [r for r in dataset.run_ids if r not in have]

@@ -22,7 +22,6 @@ estimators, the simulator and this package); a changed input redoes what it touc
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -34,13 +33,14 @@ import pandas as pd
 from nistbench import __version__, store
 from nistbench.atomic import write_atomic
 from nistbench.errors import NistbenchError
+from nistbench.executors import Task, run_tasks
+from nistbench.online.plan import FORMAT, plan
 from nistbench.online.trial import MANUAL, ORACLE
-from nistbench.workers import ignore_sigint, process_pool
+from nistbench.workers import ignore_sigint
 
 PAPER_TASKS = ("dsub", "usb", "rj45")
 PAPER_METHODS = ("Pred", "State", "Filter", "Manual")
 TRIAL_SEED = 700_000  # disjoint from the datasets' seeds (nist-sim-v1 0+, CI 100000+, backbone 500000+)
-FORMAT = "nistbench-online/1"
 RESULT_FORMAT = 2  # a trial's result file: 2 added the decisions with the ground truth at each
 
 
@@ -89,107 +89,11 @@ class OnlineConfig:
         return tuple(m for m in self.methods if m not in (MANUAL, ORACLE))
 
 
-def trial_seed(config: OnlineConfig, task: str, k: int) -> int:
-    from nistbench.sim.tasks import TASKS
-
-    return config.seed + 1000 * list(TASKS).index(task) + k
-
-
-def trial_id(task: str, method: str, k: int) -> str:
-    return f"{task}-{method.lower()}-{k:02d}"
-
-
-def model_code(methods) -> str:
-    """The digest of the code a fitted model depends on: its estimator and the training frames' making."""
-    from nistbench.estimation.base import REGISTRY, resolve_method
-
-    return store.code_digest("nistbench.estimation.fitting",
-                             *sorted({REGISTRY[resolve_method(m)].__module__ for m in methods}))
-
-
-def trial_code() -> str:
-    """The digest of the code a trial depends on besides its model's: the simulator and the closed loop."""
-    return store.code_digest("nistbench.online.trial", "nistbench.sim.run")
-
-
-def _key(*parts) -> str:
-    return store.key(*parts)
-
-
-# --- the plan -------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class Plan:
-    config: OnlineConfig
-    out: Path
-    sim: dict  # the trials' SimConfig as a dict
-    base_key: str
-    models: list[dict]  # {task, method, key, path}
-    trials: list[dict]  # {task, method, k, seed, run_id, key, model}
-
-
-def plan(config: OnlineConfig, out: str | Path) -> Plan:
-    from nistbench.dataset import Dataset
-    from nistbench.sim.dataset import DEFINITION_FILE, DatasetDefinition, quick
-
-    out = Path(out)
-    try:
-        ds = Dataset.open(config.dataset)
-    except NistbenchError as exc:
-        raise OnlineError(f"cannot open the training dataset {config.dataset}: {exc.message}; record it with "
-                          f"`nistbench record --definition benchmarks/datasets/nist-sim-v1.yaml --out "
-                          f"{config.dataset}`") from None
-    definition_path = Path(config.dataset) / DEFINITION_FILE
-    if not definition_path.exists():
-        raise OnlineError(f"{config.dataset} has no {DEFINITION_FILE}: the trials simulate with the settings "
-                          f"the training runs were recorded with, so it must be a simulated dataset")
-    definition = DatasetDefinition.load(definition_path)
-    if config.quick:
-        definition = quick(definition)
-    tasks = ds.manifest["task"].astype(str)
-    for t in config.tasks:
-        n = int((tasks == t).sum())
-        if config.learned and (n < 2 or len(set(tasks) - {t}) == 0):
-            raise OnlineError(f"{ds.name} has {n} run(s) of {t} and {len(set(tasks) - {t})} other task(s); "
-                              f"training needs other tasks' runs and fine-tuning at least 2 of {t}'s")
-    sim = definition.sim.to_dict()
-    runs = dict(zip(ds.manifest["run_id"], ds.manifest["content_key"]))
-    labels = _labels_digest(config, ds.name) if config.learned else None
-    base_key = _key(FORMAT, sim, config.time_limit_s, config.confirm_frames, trial_code())
-    models, trials = [], []
-    for task in config.tasks:
-        for method in config.learned:
-            key = _key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views, config.val_fraction,
-                       config.params.get(method, {}), task, method)
-            models.append({"task": task, "method": method, "key": key,
-                           "path": str(out / "models" / task / f"{method}.pkl")})
-    model_key = {(m["task"], m["method"]): m for m in models}
-    for task in config.tasks:
-        for method in config.methods:
-            model = model_key.get((task, method))
-            for k in range(config.trials):
-                seed = trial_seed(config, task, k)
-                trials.append({"task": task, "method": method, "k": k, "seed": seed,
-                               "run_id": trial_id(task, method, k),
-                               "key": _key(base_key, seed, method, model["key"] if model else None),
-                               "model": model["path"] if model else None})
-    return Plan(config, out, sim, base_key, models, trials)
-
-
-def _labels_digest(config: OnlineConfig, dataset_name: str) -> str:
-    """A hash of the label set's files (a relabelled run retrains the models)."""
-    from nistbench.labels.labelset import label_folder
-
-    files = sorted(label_folder(config.labels, dataset_name, config.labels_root).glob("*.yaml"))
-    return store.key(str(config.labels), [(p.name, p.read_bytes()) for p in files])
-
-
 # --- training ----------------------------------------------------------------------------------------------------
 
 
-def train_model(config: OnlineConfig, task: str, method: str, path: str, key: str) -> dict:
-    """Train ``method`` on every other task's runs, fine-tune it on ``task``'s, save it to ``path``."""
+def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str, key: str) -> dict:
+    """Task: train ``method`` on every other task's runs, fine-tune it on ``task``'s, save it to ``path``."""
     from nistbench.bench.metrics import frame_scores
     from nistbench.dataset import Dataset
     from nistbench.estimation.base import create
@@ -231,7 +135,7 @@ def train_model(config: OnlineConfig, task: str, method: str, path: str, key: st
     return info
 
 
-_TABLES: dict[tuple, pd.DataFrame] = {}
+TABLES = store.Memo(1)  # the training table of the models a worker trains one after the other
 
 
 def _training_table(config: OnlineConfig, ds) -> pd.DataFrame:
@@ -239,21 +143,22 @@ def _training_table(config: OnlineConfig, ds) -> pd.DataFrame:
     from nistbench.estimation.embeddings import with_embeddings
     from nistbench.estimation.fitting import labelled_frames
 
-    key = (config.dataset, config.labels, config.labels_root, config.backbone, config.views)
-    if key not in _TABLES:
+    def build() -> pd.DataFrame:
         table = labelled_frames(ds, config.labels, annotator_root=Path(config.labels_root))
-        _TABLES.clear()
-        _TABLES[key] = with_embeddings(table, ds, backbone=config.backbone, views=config.views)
-    return _TABLES[key]
+        return with_embeddings(table, ds, backbone=config.backbone, views=config.views)
+
+    key = store.key(config.dataset, config.labels, config.labels_root, config.backbone, config.views,
+                    list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
+    return TABLES(key, build)
 
 
 # --- trials -----------------------------------------------------------------------------------------------------
 
-_MODELS: dict[str, object] = {}
+MODELS = store.Memo(1)  # the model of the trials a worker runs: they come model by model
 
 
-def run_one(out: str, trial: dict, sim: dict, time_limit_s: float, confirm_frames: int) -> dict:
-    """Worker: one closed-loop trial, recorded to ``OUT/runs/<run_id>.mcap``; its result as a dict."""
+def run_one(_shared, out: str, trial: dict, sim: dict, time_limit_s: float, confirm_frames: int) -> dict:
+    """Task: one closed-loop trial, recorded to ``OUT/runs/<run_id>.mcap``; its result as a dict."""
     from nistbench.dataset.manifest import run_path
     from nistbench.estimation.base import Estimator
     from nistbench.estimation.encoders import torch_threads
@@ -261,11 +166,8 @@ def run_one(out: str, trial: dict, sim: dict, time_limit_s: float, confirm_frame
     from nistbench.sim.config import SimConfig
 
     estimator = None
-    if trial["model"] is not None:
-        if trial["model"] not in _MODELS:
-            _MODELS.clear()  # trials come model by model
-            _MODELS[trial["model"]] = Estimator.load(trial["model"])
-        estimator = _MODELS[trial["model"]]
+    if trial["model"] is not None:  # keyed by the model's key: a retrained model is loaded afresh
+        estimator = MODELS(trial["model_key"], lambda: Estimator.load(trial["model"]))
     with torch_threads(1):
         r = run_trial(trial["task"], trial["seed"], method=trial["method"], estimator=estimator,
                       config=SimConfig.from_dict(sim), path=run_path(out, trial["run_id"]),
@@ -359,29 +261,18 @@ def _model_ready(m: dict) -> bool:
 
 
 def _execute(trainings: list[tuple], trials: list[tuple], *, jobs: int, progress: bool, label: str) -> list[dict]:
-    """Train the models, then run the trials (``jobs`` processes); returns the trials' results. Trials without a
-    model (Manual, Oracle) start at once; the others once every model is trained."""
+    """Train the models and run the trials (``jobs`` processes); returns the trials' results. A trial without a
+    model (Manual, Oracle) can start at once, one with a model once that model is trained."""
     from nistbench.progress import track
 
-    def completed():  # None for each model trained, then each trial's result, as they finish
-        if jobs == 1 or len(trainings) + len(trials) <= 1:
-            for a in trainings:
-                train_model(*a)
-                yield None
-            yield from (run_one(*a) for a in trials)
-            return
-        with process_pool(jobs, initializer=_worker_init) as pool:
-            models = [pool.submit(train_model, *a) for a in trainings]
-            runs = [pool.submit(run_one, *a) for a in trials if a[1]["model"] is None]
-            for f in cf.as_completed(models):
-                f.result()
-                yield None
-            runs += [pool.submit(run_one, *a) for a in trials if a[1]["model"] is not None]
-            yield from (f.result() for f in cf.as_completed(runs))
-
-    work = completed()
-    try:  # closing the generator on Ctrl-C or a failure stops the pool
-        return [r for r in track(work, label, total=len(trainings) + len(trials), enabled=progress)
-                if r is not None]
+    tasks = [Task(f"model:{a[3]}", train_model, a) for a in trainings]
+    trained = {t.args[3] for t in tasks}
+    tasks += [Task(f"trial:{a[1]['run_id']}", run_one, a,
+                   after=(f"model:{a[1]['model']}",) if a[1]["model"] in trained else ())
+              for a in trials]
+    work = run_tasks(tasks, jobs=jobs, initializer=_worker_init)
+    try:  # closing the generator on Ctrl-C or a failure stops the workers
+        return [r for name, r in track(work, label, total=len(tasks), enabled=progress)
+                if name.startswith("trial:")]
     finally:
         work.close()

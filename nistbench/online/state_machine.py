@@ -28,7 +28,6 @@ import numpy as np
 
 from nistbench.sim.policy import PRIMITIVES, Command, Context, Observation, PolicyConfig, Primitive
 
-
 FAILURES = ("time-out while searching", "missed ALIGNED", "repeated falls", "false insert", "missed FALLEN",
             "time-out while inserting", "time-out before contact", "dropped from the gripper")
 

@@ -1,0 +1,120 @@
+"""The closed-loop experiment's plan: the models to train and the trials to run, each with its key and file.
+``plan_units`` is pure (the dataset's run keys, the label set's digest and the simulation settings in, the
+units out); ``plan`` reads those inputs from the dataset and checks them.
+
+A model's key holds the dataset's run contents, the labels, the settings that shape it and the digest of its
+estimator's code; a trial's holds the simulation settings, the closed loop's code, its seed and its model's key.
+Trial k of task t has seed ``seed + 1000 * index(t) + k`` whatever the method, so trials are paired.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from nistbench import store
+from nistbench.errors import NistbenchError
+
+if TYPE_CHECKING:
+    from nistbench.online.experiment import OnlineConfig
+
+FORMAT = "nistbench-online/1"
+
+
+def trial_seed(config: OnlineConfig, task: str, k: int) -> int:
+    from nistbench.sim.tasks import TASKS
+
+    return config.seed + 1000 * list(TASKS).index(task) + k
+
+
+def trial_id(task: str, method: str, k: int) -> str:
+    return f"{task}-{method.lower()}-{k:02d}"
+
+
+def model_code(methods) -> str:
+    """The digest of the code a fitted model depends on: its estimator and the training frames' making."""
+    from nistbench.estimation.base import REGISTRY, resolve_method
+
+    return store.code_digest("nistbench.estimation.fitting",
+                             *sorted({REGISTRY[resolve_method(m)].__module__ for m in methods}))
+
+
+def trial_code() -> str:
+    """The digest of the code a trial depends on besides its model's: the simulator and the closed loop."""
+    return store.code_digest("nistbench.online.trial", "nistbench.sim.run")
+
+
+@dataclass
+class Plan:
+    config: OnlineConfig
+    out: Path
+    sim: dict  # the trials' SimConfig as a dict
+    base_key: str
+    models: list[dict]  # {task, method, key, path}
+    trials: list[dict]  # {task, method, k, seed, run_id, key, model}
+
+
+def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[str, str],
+               labels: str | None) -> Plan:
+    """The models (one per task and learned method) and trials (``config.trials`` per task and method) of
+    ``config``; ``runs``: the training dataset's run id -> content key, ``labels``: the label set's digest."""
+    out = Path(out)
+    base_key = store.key(FORMAT, sim, config.time_limit_s, config.confirm_frames, trial_code())
+    models, trials = [], []
+    for task in config.tasks:
+        for method in config.learned:
+            key = store.key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views,
+                            config.val_fraction, config.params.get(method, {}), task, method)
+            models.append({"task": task, "method": method, "key": key,
+                           "path": str(out / "models" / task / f"{method}.pkl")})
+    model_key = {(m["task"], m["method"]): m for m in models}
+    for task in config.tasks:
+        for method in config.methods:
+            model = model_key.get((task, method))
+            for k in range(config.trials):
+                seed = trial_seed(config, task, k)
+                trials.append({"task": task, "method": method, "k": k, "seed": seed,
+                               "run_id": trial_id(task, method, k),
+                               "key": store.key(base_key, seed, method, model["key"] if model else None),
+                               "model": model["path"] if model else None,
+                               "model_key": model["key"] if model else None})
+    return Plan(config, out, sim, base_key, models, trials)
+
+
+def plan(config: OnlineConfig, out: str | Path) -> Plan:
+    """The plan of ``config`` on its training dataset, whose settings the trials simulate with."""
+    from nistbench.dataset import Dataset
+    from nistbench.online.experiment import OnlineError
+    from nistbench.sim.dataset import DEFINITION_FILE, DatasetDefinition, quick
+
+    try:
+        ds = Dataset.open(config.dataset)
+    except NistbenchError as exc:
+        raise OnlineError(f"cannot open the training dataset {config.dataset}: {exc.message}; record it with "
+                          f"`nistbench record --definition benchmarks/datasets/nist-sim-v1.yaml --out "
+                          f"{config.dataset}`") from None
+    definition_path = Path(config.dataset) / DEFINITION_FILE
+    if not definition_path.exists():
+        raise OnlineError(f"{config.dataset} has no {DEFINITION_FILE}: the trials simulate with the settings "
+                          f"the training runs were recorded with, so it must be a simulated dataset")
+    definition = DatasetDefinition.load(definition_path)
+    if config.quick:
+        definition = quick(definition)
+    tasks = ds.manifest["task"].astype(str)
+    for t in config.tasks:
+        n = int((tasks == t).sum())
+        if config.learned and (n < 2 or len(set(tasks) - {t}) == 0):
+            raise OnlineError(f"{ds.name} has {n} run(s) of {t} and {len(set(tasks) - {t})} other task(s); "
+                              f"training needs other tasks' runs and fine-tuning at least 2 of {t}'s")
+    runs = dict(zip(ds.manifest["run_id"], ds.manifest["content_key"]))
+    labels = labels_digest(config, ds.name) if config.learned else None
+    return plan_units(config, out, sim=definition.sim.to_dict(), runs=runs, labels=labels)
+
+
+def labels_digest(config: OnlineConfig, dataset_name: str) -> str:
+    """A hash of the label set's files (a relabelled run retrains the models)."""
+    from nistbench.labels.labelset import label_folder
+
+    files = sorted(label_folder(config.labels, dataset_name, config.labels_root).glob("*.yaml"))
+    return store.key(str(config.labels), [(p.name, p.read_bytes()) for p in files])
