@@ -96,8 +96,8 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, s
     from nistbench.estimation.base import create
 
     seed = config.seed if seed is None else seed
-    domain = load_domain()
     est = create(method, **constructor(method, config, seed))
+    domain = load_domain(est.domain)  # the states the beliefs are over
     train, val, test = fold_frames(table, fold)
     t0 = time.perf_counter()
     est.fit(train, val)
