@@ -40,6 +40,23 @@ from nistbench.recording.schema import (
 
 PARTIAL_SUFFIX = ".partial"
 Clock = Literal["receive", "stamp"]
+_encoders_ready = False
+
+
+def prepare_encoders() -> None:
+    """Import and warm the JPEG encoder (OpenCV) in the calling thread, once per process.
+
+    The writer thread encodes image arrays; if it were the first to ``import cv2`` (0.1 s warm, seconds on a
+    cold disk or a busy machine) the first chunk's flush would wait that long behind it, and a kill -9 in that
+    time would lose more than ``flush_interval_s``. The Recorder calls this before its writer thread starts."""
+    global _encoders_ready
+    if _encoders_ready:
+        return
+    try:
+        jpeg.encode(np.zeros((8, 8, 3), np.uint8), 90)
+    except ImportError:  # no OpenCV: JPEG bytes still record; an array image fails when encoded, as before
+        pass
+    _encoders_ready = True
 
 
 def start_writer(stream, *, chunk_size: int = 1 << 20, profile: str = PROFILE, note: str = "") -> Writer:
@@ -154,6 +171,7 @@ class Recorder:
         # recovery can rebuild a channel record that was lost with a damaged chunk. A closed-loop recording adds
         # the belief and decision channels after the seven of every run (ids 8 and 9).
         self._channel_ids = {spec.stream: self._register(spec) for spec in self._specs}
+        prepare_encoders()  # no lazy import in the writer thread holds back its first flush
         self._thread = threading.Thread(target=self._drain, name=f"nistbench-recorder-{run.run_id}", daemon=True)
         self._thread.start()
 
