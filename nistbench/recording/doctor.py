@@ -141,21 +141,34 @@ class Recovery:
 
 def _restore_lost_channels(scan: Scan) -> None:
     """nistbench registers every v1 channel up front, in format order (ids 1..7, schemas likewise): when a
-    damaged first chunk took the channel records with it, rebuild them from the format, so the messages of the
-    intact chunks are kept."""
+    damaged first chunk took the channel records with it (and the summary does not repeat them intact), rebuild
+    them from the format, so the messages of the intact chunks are kept; likewise a v1 channel's lost schema."""
     from mcap.records import Channel, Schema
 
-    from nistbench.recording.schema import CHANNELS, MESSAGE_ENCODING, SCHEMA_ENCODING, message_definition
+    from nistbench.recording.schema import (
+        CHANNEL_BY_TOPIC,
+        CHANNELS,
+        MESSAGE_ENCODING,
+        SCHEMA_ENCODING,
+        message_definition,
+    )
 
     if scan.header is None or not scan.header.library.startswith("nistbench"):
         return
+
+    def schema(schema_id: int, name: str) -> Schema:
+        return Schema(id=schema_id, name=name, encoding=SCHEMA_ENCODING, data=message_definition(name).encode())
+
     for channel_id, spec in enumerate(CHANNELS, start=1):
         if channel_id in scan.channels or channel_id not in scan.messages:
             continue
-        scan.schemas.setdefault(channel_id, Schema(id=channel_id, name=spec.schema, encoding=SCHEMA_ENCODING,
-                                                   data=message_definition(spec.schema).encode()))
+        scan.schemas.setdefault(channel_id, schema(channel_id, spec.schema))
         scan.channels[channel_id] = Channel(id=channel_id, topic=spec.topic, message_encoding=MESSAGE_ENCODING,
                                             schema_id=channel_id, metadata={"offered_qos_profiles": spec.qos})
+    for channel in scan.channels.values():
+        spec = CHANNEL_BY_TOPIC.get(channel.topic)
+        if spec is not None and channel.schema_id not in scan.schemas:
+            scan.schemas[channel.schema_id] = schema(channel.schema_id, spec.schema)
 
 
 def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool = False) -> Recovery:

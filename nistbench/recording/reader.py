@@ -100,6 +100,8 @@ class Run:
     @cached_property
     def domain(self):
         """The domain spec attached to the recording (``domain.yaml``), or None."""
+        import yaml
+
         from nistbench.domain import parse_domain
 
         raw = self.attachments.get("domain.yaml")
@@ -110,7 +112,13 @@ class Run:
         except UnicodeDecodeError as exc:
             raise DomainError(f"attachment domain.yaml is not UTF-8 text (byte {exc.start} is {raw[exc.start]:#04x})",
                               path=self.path) from None
-        return parse_domain(text, label=f"{self.path.name}:domain.yaml")
+        try:
+            return parse_domain(text, label=f"{self.path.name}:domain.yaml")
+        except DomainError:
+            raise
+        except yaml.YAMLError as exc:  # yaml's reader refuses control characters before parsing starts
+            raise DomainError(f"attachment domain.yaml is not a domain: {' '.join(str(exc).split())}",
+                              path=self.path) from None
 
     @cached_property
     def camera_size(self) -> tuple[int, int] | None:

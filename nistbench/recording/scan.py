@@ -48,9 +48,18 @@ MIN_BODY = {
     Opcode.ATTACHMENT_INDEX: 44, Opcode.STATISTICS: 46, Opcode.METADATA: 8, Opcode.METADATA_INDEX: 20,
     Opcode.SUMMARY_OFFSET: 17, Opcode.DATA_END: 4,
 }
+_NAMES = {
+    Opcode.HEADER: "header", Opcode.FOOTER: "footer", Opcode.SCHEMA: "schema", Opcode.CHANNEL: "channel",
+    Opcode.MESSAGE: "message", Opcode.CHUNK: "chunk", Opcode.MESSAGE_INDEX: "message index",
+    Opcode.CHUNK_INDEX: "chunk index", Opcode.ATTACHMENT: "attachment", Opcode.ATTACHMENT_INDEX: "attachment index",
+    Opcode.STATISTICS: "statistics", Opcode.METADATA: "metadata", Opcode.METADATA_INDEX: "metadata index",
+    Opcode.SUMMARY_OFFSET: "summary offset", Opcode.DATA_END: "data end",
+}
 _FRAME = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHUNK = struct.Struct("<QQQII")  # start time, end time, uncompressed size, uncompressed CRC, compression length
+_CHUNK = struct.Struct("<QQQII")
+_DATA_ONLY = {Opcode.HEADER, Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT, Opcode.METADATA,
+              Opcode.DATA_END}  # records a summary section never holds  # start time, end time, uncompressed size, uncompressed CRC, compression length
 # where a record may start: an MCAP opcode, then a length below 4 GiB (its upper four bytes zero)
 _CANDIDATE = re.compile(rb"(?=[\x01-\x0f][\x00-\xff]{4}\x00\x00\x00\x00)", re.DOTALL)
 
@@ -76,13 +85,14 @@ class Loss:
     end_ns: int | None = None  # the intact chunks on either side (what was lost lies strictly between)
     exact: bool = False
     tail: bool = False  # the range runs to the end of a file that has no footer: an interrupted recording
+    record: int | None = None  # the opcode of the one record the range holds, when known
 
     def describe(self) -> str:
         held = []
         if self.chunks:
             held.append(f"{self.chunks} chunk{'s' if self.chunks > 1 else ''}")
         if self.messages is not None:
-            held.append(f"{self.messages} messages")
+            held.append(f"{self.messages} messages" if self.messages else "no messages")
         if self.exact:
             held.append(f"log time {self.start_ns}..{self.end_ns} ns")
         elif self.start_ns is not None or self.end_ns is not None:
@@ -134,6 +144,10 @@ class Strict:
 class Tolerant(Strict):
     def report(self, error: type[RecordingError], message: str) -> None:
         self.scan.problems.append(Problem(error, message))
+
+
+def _record(opcode: int, pos: int) -> str:
+    return f"{_NAMES.get(opcode, f'private record {opcode:#04x},')} record at byte {pos}"
 
 
 class _Damage(Exception):
@@ -267,6 +281,8 @@ class _Scanner:
             return self.damaged(pos, f"file ends inside a record header at byte {pos}", framing=True)
         opcode, length = _FRAME.unpack_from(data, pos)
         if opcode == Opcode.CHUNK:
+            if scan.summary_start is not None:
+                self.data_goes_on()  # a chunk after the data end: that data end was a stray copy
             return self.chunk(pos, length)
         if opcode not in MIN_BODY and opcode < 0x80:
             return self.damaged(pos, f"byte {pos} holds opcode {opcode:#04x}, which starts no MCAP record",
@@ -274,16 +290,25 @@ class _Scanner:
         body_start = pos + 9
         next_pos = body_start + length
         if next_pos > size:
-            return self.damaged(pos, f"record at byte {pos} (opcode {opcode:#04x}) declares {length} bytes, past "
-                                     f"the end of the file ({size} bytes)", framing=True)
+            return self.damaged(pos, f"{_record(opcode, pos)} declares {length} bytes, past the end of the file "
+                                     f"({size} bytes)", framing=True)
         if length < MIN_BODY.get(opcode, 0):
-            return self.damaged(pos, f"record at byte {pos} (opcode {opcode:#04x}) is {length} bytes, shorter "
-                                     "than such a record", framing=True)
+            return self.damaged(pos, f"{_record(opcode, pos)} is {length} bytes, shorter than such a record",
+                                framing=True)
+        if self.tolerant and opcode != Opcode.FOOTER and not self.chain(next_pos, cut=True):
+            # only the records after it check this record's length: if none follows where it ends but some
+            # start inside it, the length is wrong and must not hide them (else the damage is further on)
+            inner = self.resync(pos + 1, next_pos)
+            if inner is not None:
+                return self.damaged(pos, f"{_record(opcode, pos)} declares {length} bytes, but records go on at "
+                                         f"byte {inner}", resume=inner, opcode=opcode)
+        if scan.summary_start is not None and opcode in _DATA_ONLY:
+            # a data record after the data end: that data end was a stray copy, the data section goes on
+            self.data_goes_on()
         body = data[body_start:next_pos]
         try:
             if opcode == Opcode.FOOTER:
-                self.footer(pos, body)
-                return None
+                return self.footer(pos, body)
             if opcode == Opcode.DATA_END:
                 (crc,) = struct.unpack_from("<I", body, 0)
                 if crc and crc != zlib.crc32(data[:pos]) and not scan.problems and not scan.lost:
@@ -317,10 +342,10 @@ class _Scanner:
         except RecordingError:
             raise
         except _Damage as exc:
-            return self.damaged(pos, str(exc), record_end=next_pos)
+            return self.damaged(pos, str(exc), record_end=next_pos, opcode=opcode)
         except Exception as exc:  # a record whose framing is intact but whose content does not parse
-            return self.damaged(pos, f"record at byte {pos} (opcode {opcode:#04x}) does not parse: {exc}",
-                                record_end=next_pos)
+            return self.damaged(pos, f"{_record(opcode, pos)} does not parse: {str(exc) or type(exc).__name__}",
+                                record_end=next_pos, opcode=opcode)
         return next_pos
 
     def chunk(self, pos: int, length: int) -> int | None:
@@ -352,7 +377,7 @@ class _Scanner:
             reason = str(exc) if isinstance(exc, _Damage) else "its compression name is not text"
             return self.damaged(pos, f"{span}: {reason}",
                                 record_end=declared_end if declared_end == end else None,
-                                chunk_times=(start_ns, end_ns))
+                                chunk_times=(start_ns, end_ns), opcode=Opcode.CHUNK)
         if declared_end != end:
             # a CRC-checked chunk's fields are right, so only its length field is damaged; without a CRC, only
             # if intact records follow where its fields end
@@ -393,7 +418,13 @@ class _Scanner:
         elif opcode == Opcode.STATISTICS:
             scan.statistics = Statistics.read(_stream(body))
 
-    def footer(self, pos: int, body: bytes) -> None:
+    def data_goes_on(self) -> None:
+        scan = self.scan
+        scan.summary_start, scan.chunk_indexes, scan.statistics = None, [], None
+        scan.complete = scan.summary_ok = False
+
+    def footer(self, pos: int, body: bytes) -> int | None:
+        """The footer ends the file; tolerant, one followed by more records was a stray copy: go on after it."""
         data, scan = self.data, self.scan
         summary_start, _, summary_crc = struct.unpack_from("<QQI", body, 0)
         end = pos + 9 + len(body)
@@ -401,6 +432,12 @@ class _Scanner:
         if data[end : end + 8] != MAGIC:
             self.sink.report(CorruptError, "footer not followed by the closing MCAP magic")
         elif end + 8 != self.size:
+            if self.tolerant:
+                resume = end + 8 if self.chain(end + 8) else self.resync(end + 8)
+                if resume is not None:
+                    self.data_goes_on()
+                    return self.damaged(pos, f"a footer at byte {pos} is followed by more records (a stray copy "
+                                             "of the file's end)", resume=resume, opcode=Opcode.FOOTER)
             self.sink.report(CorruptError, f"{self.size - end - 8} bytes follow the closing MCAP magic")
         if summary_crc:
             begin = summary_start or pos
@@ -413,12 +450,16 @@ class _Scanner:
         if summary_start and scan.summary_start is not None and summary_start != scan.summary_start:
             self.sink.report(CorruptError, f"footer says the summary starts at byte {summary_start}, but it "
                                            f"starts at byte {scan.summary_start}")
+        return None
 
     # --- damage and resynchronization --------------------------------------------------------------------------
 
     def damaged(self, pos: int, what: str, *, framing: bool = False, record_end: int | None = None,
-                chunk_times: tuple[int, int] | None = None) -> int | None:
-        """Report the record at ``pos``; tolerant: give up its bytes and return where intact records go on."""
+                chunk_times: tuple[int, int] | None = None, resume: int | None = None,
+                opcode: int | None = None) -> int | None:
+        """Report the record at ``pos``; tolerant: give up its bytes and return where intact records go on
+        (``resume`` when known, else its end ``record_end`` when records follow there, else the next offset
+        where records start)."""
         tail_error = TruncatedError if not self.closed else CorruptError
         if not self.tolerant:
             if framing and not self.closed:
@@ -428,15 +469,16 @@ class _Scanner:
                 else ""
             self.sink.report(CorruptError, what + hint)
         # the record's own length is trusted when intact records follow it there; else look from its next byte
-        if record_end is not None and self.chain(record_end):
-            resume: int | None = record_end
-        else:
+        one = resume is not None  # the loss is this one record
+        if resume is None and record_end is not None and self.chain(record_end, cut=True):
+            resume, one = record_end, True
+        elif resume is None:
             resume = self.resync(pos + 1)
         loss = Loss(pos, self.size if resume is None else resume, what,
-                    tail=resume is None and not self.closed)
+                    tail=resume is None and not self.closed, record=opcode if one else None)
         if chunk_times is not None:
             loss.chunks = 1  # at least
-            if resume is not None and resume == record_end:  # the loss is that chunk: its header tells its times
+            if one:  # the loss is that chunk: its header tells its times
                 self.damaged_headers[pos] = chunk_times
         problem = Problem(tail_error if loss.tail else CorruptError, what)
         self.scan.lost.append(loss)
@@ -444,32 +486,36 @@ class _Scanner:
         self.loss_problems.append((loss, problem))
         return resume
 
-    def chain(self, pos: int, depth: int = 4) -> bool:
-        """Whether well-framed records start at ``pos``: ``depth`` of them, or fewer up to the closing magic (or
-        the end of a file without a footer)."""
+    def chain(self, pos: int, depth: int = 4, *, cut: bool = False) -> bool:
+        """Whether well-framed records start at ``pos``: ``depth`` of them, or fewer up to the closing magic or
+        the end of a file without a footer (where the last one may be cut short; with ``cut`` even the first:
+        asked where a record's length leads, not where to resynchronize)."""
         data, size = self.data, self.size
         for n in range(depth):
-            if pos == size:
-                return n >= 1 and not self.closed
+            if pos == size:  # a file cut at a record boundary
+                return not self.closed
             if size - pos < 9:
-                return n >= 2 and not self.closed
+                return (n >= 1 or cut) and not self.closed
             opcode, length = _FRAME.unpack_from(data, pos)
             if opcode < 0x80 and (opcode not in MIN_BODY or length < MIN_BODY[opcode]):
                 return False
             end = pos + 9 + length
             if end > size:
-                return n >= 2 and not self.closed
+                return (n >= 1 or cut) and not self.closed
             if opcode == Opcode.FOOTER:
                 return data[end : end + 8] == MAGIC
             pos = end
         return True
 
-    def resync(self, start: int) -> int | None:
-        """The first offset from ``start`` where well-framed records start. In a chunked file a lone message
+    def resync(self, start: int, stop: int | None = None) -> int | None:
+        """The first offset in ``start..stop`` where well-framed records start. In a chunked file a lone message
         record does not count: the bytes of a damaged uncompressed chunk are not records of the file."""
         data, chunked = self.data, self.chunked
-        for match in _CANDIDATE.finditer(data, start):
+        stop = self.size if stop is None else stop
+        for match in _CANDIDATE.finditer(data, start, min(self.size, stop + 8)):  # a record's first 9 bytes
             at = match.start()
+            if at >= stop:
+                break
             if chunked and data[at] == Opcode.MESSAGE:
                 continue
             if self.chain(at):
@@ -484,6 +530,11 @@ class _Scanner:
         for loss, problem in self.loss_problems:
             if scan.summary_start is not None and loss.start >= scan.summary_start:
                 loss.what += " (in the summary section, which --recover rewrites: no messages lost)"
+                loss.messages = 0
+                problem.message = loss.describe()
+                continue
+            if loss.record is not None and loss.record not in (Opcode.CHUNK, Opcode.MESSAGE):
+                loss.messages = 0  # a metadata record, an attachment, an index: no messages
                 problem.message = loss.describe()
                 continue
             inside = [c for c in indexes if c.chunk_start_offset < loss.end
