@@ -116,6 +116,18 @@ class Source(str, Enum):
     scripted = "scripted"
 
 
+_EXECUTOR = typer.Option("--executor", help="Where the work runs: local (this machine's processes) or ray (a "
+                                            "Ray cluster; see docs/scale-out.md).")
+_RAY_ADDRESS = typer.Option("--ray-address", help="With --executor ray: auto or HOST:PORT of a running cluster "
+                                                  "(default: start a local Ray with --jobs CPUs).")
+
+
+def _engine(executor: str, ray_address: str | None):
+    from nistbench.executors import Engine
+
+    return Engine(executor, ray_address)
+
+
 @app.command()
 def record(
     out_dir: Annotated[Path, typer.Option("--out", help="Dataset folder to write (runs/, manifest, definition).")],
@@ -138,6 +150,8 @@ def record(
     seed: Annotated[Optional[int], typer.Option(help="Base seed (sim: of the definition; scripted: run k "
                                                      "uses seed + k).")] = None,
     overwrite: Annotated[bool, typer.Option(help="Rewrite runs that exist.")] = False,
+    executor: Annotated[str, _EXECUTOR] = "local",
+    ray_address: Annotated[Optional[str], _RAY_ADDRESS] = None,
 ) -> None:
     """Record runs into a dataset: simulated insertions (default) or the scripted stand-in."""
     from nistbench.dataset.manifest import check_manifest_owner
@@ -147,11 +161,11 @@ def record(
     check_manifest_owner(out_dir)  # before the lock creates the folder or anything is recorded
     with folder_lock(out_dir):  # the whole command: recording and the manifest (sim: record_dataset takes it too)
         _record(out_dir, source, definition, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
-                runs, seed, overwrite)
+                runs, seed, overwrite, _engine(executor, ray_address))
 
 
 def _record(out_dir, source, definition, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
-            runs, seed, overwrite) -> None:
+            runs, seed, overwrite, engine) -> None:
     from nistbench.dataset import Dataset
 
     if source is Source.scripted:
@@ -159,7 +173,8 @@ def _record(out_dir, source, definition, tasks, runs_per_task, image_px, image_r
 
         sim_only = {"--definition": definition, "--tasks": tasks, "--runs-per-task": runs_per_task,
                     "--image-px": image_px, "--image-rate": image_rate, "--signal-rate": signal_rate,
-                    "--quick": quick or None, "--jobs": jobs if jobs != 1 else None}
+                    "--quick": quick or None, "--jobs": jobs if jobs != 1 else None,
+                    "--executor": engine.kind if engine.kind != "local" else None}
         given = [name for name, value in sim_only.items() if value is not None]
         if given:
             raise NistbenchError(f"{', '.join(given)} apply to --source sim only")
@@ -169,11 +184,11 @@ def _record(out_dir, source, definition, tasks, runs_per_task, image_px, image_r
         out.print(f"wrote {written} run(s), kept {skipped} existing, in {out_dir} ({len(dataset.run_ids)} runs)")
         return
     _record_sim(out_dir, definition, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
-                seed, overwrite)
+                seed, overwrite, engine)
 
 
 def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_rate, signal_rate, quick, jobs,
-                seed, overwrite) -> None:
+                seed, overwrite, engine) -> None:
     import dataclasses
 
     from nistbench.dataset import Dataset
@@ -191,7 +206,7 @@ def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_
     if tasks is not None:
         changes["tasks"] = tuple(resolve_tasks(tasks))
     d = d.replace(**changes)
-    summary = simds.record_dataset(out_dir, d, jobs=jobs, overwrite=overwrite, progress=True)
+    summary = simds.record_dataset(out_dir, d, jobs=jobs, overwrite=overwrite, progress=True, engine=engine)
     dataset = Dataset.open(out_dir)
     table = Table("task", "runs", "success", *simds.FAILURE_REASONS.values(), title="outcomes per task")
     counts = simds.outcome_table(summary.runs)
@@ -401,6 +416,8 @@ def eval_(
     seeds: Annotated[int, typer.Option(help="Training seeds per method and fold (random_state 0, 1, ...).")] = 3,
     rerun: Annotated[bool, typer.Option(help="Redo finished cells too.")] = False,
     root: Annotated[Path, _ROOT] = Path("labels"),
+    executor: Annotated[str, _EXECUTOR] = "local",
+    ray_address: Annotated[Optional[str], _RAY_ADDRESS] = None,
 ) -> None:
     """Train and score every method on every fold of a protocol and seed; write tables, plots and the
     configuration."""
@@ -413,8 +430,9 @@ def eval_(
                         labels=labels, labels_root=str(root), splits=str(splits_file) if splits_file else None,
                         backbone=backbone, seeds=seeds)
     target = out_dir or default_out(config)
+    engine = _engine(executor, ray_address)
     with folder_lock(target):
-        path = evaluate(config, out=target, jobs=jobs, rerun=rerun, progress=True, log=_say)
+        path = evaluate(config, out=target, jobs=jobs, rerun=rerun, progress=True, log=_say, engine=engine)
     import pandas as pd
 
     summ = pd.read_csv(path / "summary.csv")
@@ -446,6 +464,8 @@ def efficiency(
     = "truth",
     backbone: Annotated[str, typer.Option(help="Image backbone (as for eval).")] = "imagenet-mobilenetv2",
     root: Annotated[Path, _ROOT] = Path("labels"),
+    executor: Annotated[str, _EXECUTOR] = "local",
+    ray_address: Annotated[Optional[str], _RAY_ADDRESS] = None,
 ) -> None:
     """Data-efficiency curves: the benchmark with 1, 2, 4, 8 and all training runs per task in every fold."""
     from nistbench.bench.efficiency import CURVE_METHODS, efficiency as run_efficiency, parse_sizes
@@ -455,7 +475,8 @@ def efficiency(
     config = EvalConfig(dataset=str(dataset), protocol=protocol,
                         methods=tuple(m.strip() for m in methods.split(",") if m.strip()) if methods
                         else CURVE_METHODS, labels=labels, labels_root=str(root), backbone=backbone, seeds=seeds)
-    path = run_efficiency(config, parse_sizes(sizes), results=results, jobs=jobs, progress=True, log=_say)
+    path = run_efficiency(config, parse_sizes(sizes), results=results, jobs=jobs, progress=True, log=_say,
+                          engine=_engine(executor, ray_address))
     out.print(f"wrote {path}/{protocol}.csv, .md and .png")
 
 
@@ -484,6 +505,8 @@ def online(
                                              "30 s limit, 3 training epochs.")] = False,
     rerun: Annotated[bool, typer.Option(help="Redo finished models and trials too.")] = False,
     root: Annotated[Path, _ROOT] = Path("labels"),
+    executor: Annotated[str, _EXECUTOR] = "local",
+    ray_address: Annotated[Optional[str], _RAY_ADDRESS] = None,
 ) -> None:
     """Closed loop: each estimator drives the insertion state machine in simulation; success table, failure
     breakdown, plots, and every trial as an MCAP run with its belief and decisions."""
@@ -500,7 +523,8 @@ def online(
     from nistbench.lock import folder_lock
 
     with folder_lock(path):
-        result = run_online(config, path, jobs=jobs, rerun=rerun, progress=True)
+        result = run_online(config, path, jobs=jobs, rerun=rerun, progress=True,
+                            engine=_engine(executor, ray_address))
     import pandas as pd
 
     from nistbench.online.report import success_table

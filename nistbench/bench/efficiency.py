@@ -42,7 +42,8 @@ def parse_sizes(text: str) -> tuple[int | None, ...]:
 
 
 def efficiency(config: EvalConfig, sizes: tuple[int | None, ...] = SIZES, *, results: str | Path | None = None,
-               out: str | Path | None = None, jobs: int = 1, progress: bool = False, log=None) -> Path:
+               out: str | Path | None = None, jobs: int = 1, progress: bool = False, log=None,
+               engine=None) -> Path:
     """Run (or resume) the benchmark at each size, then write the curve; returns its folder
     (default ``<results>/efficiency``, ``results`` default ``benchmarks/results/<dataset>``)."""
     results = Path(results) if results is not None else default_out(config).parent
@@ -59,7 +60,7 @@ def efficiency(config: EvalConfig, sizes: tuple[int | None, ...] = SIZES, *, res
             _reuse_cells(results / config.protocol / "cells", folder / "cells", sized)
         if log:
             log(f"{config.protocol}, {'every' if n is None else n} training run(s) per task -> {folder}")
-        evaluate(sized, out=folder, jobs=jobs, progress=progress, log=log)
+        evaluate(sized, out=folder, jobs=jobs, progress=progress, log=log, engine=engine)
         summary = pd.read_csv(folder / "summary.csv")
         for r in summary.to_dict("records"):
             rows.append({"method": r["method"], "train_runs": "all" if n is None else n,

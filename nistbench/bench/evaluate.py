@@ -31,7 +31,7 @@ from nistbench.bench import plan
 from nistbench.bench import splits as sp
 from nistbench.bench.cells import constructor, init_worker, run_fold, save_table, stored_key
 from nistbench.errors import EvalError, NistbenchError
-from nistbench.executors import Shared, Task, run_tasks
+from nistbench.executors import Engine, Shared, Task, run_tasks
 
 FORMAT = "nistbench-eval/1"
 
@@ -204,7 +204,7 @@ def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool 
 
 
 def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
-             progress: bool = False, log=None) -> Path:
+             progress: bool = False, log=None, engine: Engine | None = None) -> Path:
     """Run every missing cell of ``config`` into ``out`` (default ``benchmarks/results/<dataset>/<protocol>``),
     then write the tables and plots; returns ``out``. Finished cells are kept if a cell fails or on Ctrl-C.
 
@@ -230,7 +230,7 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
              for fold, cells in plan.by_fold(todo)]
     shared = Shared(prep.table, save=save_table, load=pd.read_parquet, suffix=".parquet")
     # a failed cell or Ctrl-C stops the workers: the cells already written stay
-    work = run_tasks(tasks, jobs=jobs, shared=shared, initializer=init_worker)
+    work = run_tasks(tasks, jobs=jobs, shared=shared, initializer=init_worker, engine=engine)
     for _ in track(work, f"benchmark folds ({len(todo)} cells)", total=len(tasks), enabled=progress):
         pass
     write_report(out, prep.resolved, [c.path(cells_dir) for c in planned])

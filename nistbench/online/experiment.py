@@ -33,7 +33,7 @@ import pandas as pd
 from nistbench import __version__, store
 from nistbench.atomic import write_atomic
 from nistbench.errors import NistbenchError
-from nistbench.executors import Task, run_tasks
+from nistbench.executors import Engine, Task, run_tasks
 from nistbench.online.plan import FORMAT, plan
 from nistbench.online.trial import MANUAL, ORACLE
 from nistbench.workers import ignore_sigint
@@ -216,7 +216,7 @@ class OnlineResult:
 
 
 def run_online(config: OnlineConfig, out: str | Path, *, jobs: int = 1, rerun: bool = False,
-               progress: bool = False) -> OnlineResult:
+               progress: bool = False, engine: Engine | None = None) -> OnlineResult:
     """Train the models, run every trial (``jobs`` processes), write the tables and plots; resumable."""
     from nistbench.online import report
     from nistbench.sim import gl
@@ -238,7 +238,7 @@ def run_online(config: OnlineConfig, out: str | Path, *, jobs: int = 1, rerun: b
     results = list(done.values()) + _execute(
         [(config, m["task"], m["method"], m["path"], m["key"]) for m in models],
         [(str(p.out), t, p.sim, config.time_limit_s, config.confirm_frames) for t in todo],
-        jobs=jobs, progress=progress, label=f"online {len(todo)} trials")
+        jobs=jobs, progress=progress, label=f"online {len(todo)} trials", engine=engine)
     wanted = {t["run_id"] for t in p.trials}
     results = sorted((r for r in results if r["run_id"] in wanted), key=lambda r: (r["task"], r["method"], r["trial"]))
     decisions = pd.DataFrame([{"run_id": r["run_id"], "task": r["task"], "method": r["method"], **d}
@@ -260,7 +260,8 @@ def _model_ready(m: dict) -> bool:
         return False
 
 
-def _execute(trainings: list[tuple], trials: list[tuple], *, jobs: int, progress: bool, label: str) -> list[dict]:
+def _execute(trainings: list[tuple], trials: list[tuple], *, jobs: int, progress: bool, label: str,
+             engine: Engine | None = None) -> list[dict]:
     """Train the models and run the trials (``jobs`` processes); returns the trials' results. A trial without a
     model (Manual, Oracle) can start at once, one with a model once that model is trained."""
     from nistbench.progress import track
@@ -270,7 +271,7 @@ def _execute(trainings: list[tuple], trials: list[tuple], *, jobs: int, progress
     tasks += [Task(f"trial:{a[1]['run_id']}", run_one, a,
                    after=(f"model:{a[1]['model']}",) if a[1]["model"] in trained else ())
               for a in trials]
-    work = run_tasks(tasks, jobs=jobs, initializer=_worker_init)
+    work = run_tasks(tasks, jobs=jobs, initializer=_worker_init, engine=engine)
     try:  # closing the generator on Ctrl-C or a failure stops the workers
         return [r for name, r in track(work, label, total=len(tasks), enabled=progress)
                 if name.startswith("trial:")]

@@ -1,7 +1,8 @@
 """One closed-loop trial in the simulator: the estimator runs online inside the simulation loop, one ``step``
 per camera frame with the frame's row (built online by ``FrameBuilder``, the same values the frames table
 would hold) and its wrist image as the recording stores it (JPEG at the run's quality, so replaying a recorded
-trial reproduces the estimator's inputs exactly); the state machine (``EstimatedPolicy``) switches primitives on its belief.
+trial reproduces the estimator's inputs exactly); the state machine (``EstimatedPolicy``) switches primitives on
+its belief.
 
 ``method="Manual"`` is the open-loop policy with its own thresholds (the paper's Manual). ``estimator=None``
 with ``method="Oracle"`` uses the simulator's ground truth as the belief (an upper bound, for tests).

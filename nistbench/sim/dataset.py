@@ -9,7 +9,6 @@ or more runs per task gives the same runs, and folders of one definition can be 
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,9 +17,10 @@ import yaml
 
 from nistbench.atomic import write_atomic
 from nistbench.errors import SimError
+from nistbench.executors import Engine, Task, run_tasks
 from nistbench.sim.config import SimConfig
 from nistbench.sim.tasks import TASKS, resolve_tasks
-from nistbench.workers import ignore_sigint, process_pool
+from nistbench.workers import ignore_sigint
 
 DEFINITION_FILE = "definition.yaml"
 # nistbench.sim.run.failure_reason's reasons, with the outcome table's column names
@@ -217,9 +217,10 @@ def _kept(path: Path, run_id: str, task: str, seed: int) -> dict:
 
 
 def record_dataset(out_dir: str | Path, definition: DatasetDefinition, *, jobs: int = 1, overwrite: bool = False,
-                   progress: bool = False) -> RecordSummary:
+                   progress: bool = False, engine: Engine | None = None) -> RecordSummary:
     """Record every run of ``definition`` into ``out_dir``; finished runs are kept unless ``overwrite``, a
-    half-written one (``.partial``) is redone. ``jobs`` worker processes. Ctrl-C keeps every finished run.
+    half-written one (``.partial``) is redone. ``jobs`` worker processes (or ``engine``: a Ray cluster, see
+    ``nistbench.executors``). Ctrl-C keeps every finished run.
 
     The folder's lock (:mod:`nistbench.lock`) is held throughout: a second recording into it stops with one
     line naming this one, and the ``.partial`` files found at the start are known to be dead writers'."""
@@ -229,11 +230,12 @@ def record_dataset(out_dir: str | Path, definition: DatasetDefinition, *, jobs: 
     if jobs < 1:
         raise SimError(f"--jobs must be at least 1, got {jobs}")
     with folder_lock(out_dir):
-        return _record_locked(out_dir, definition, jobs=jobs, overwrite=overwrite, progress=progress)
+        return _record_locked(out_dir, definition, jobs=jobs, overwrite=overwrite, progress=progress,
+                              engine=engine)
 
 
 def _record_locked(out_dir: Path, definition: DatasetDefinition, *, jobs: int, overwrite: bool,
-                   progress: bool) -> RecordSummary:
+                   progress: bool, engine: Engine | None) -> RecordSummary:
     from nistbench.dataset.manifest import check_manifest_owner, run_path
     from nistbench.progress import track
     from nistbench.sim import gl
@@ -252,20 +254,17 @@ def _record_locked(out_dir: Path, definition: DatasetDefinition, *, jobs: int, o
             todo.append((run_id, task, seed))
     sim = _plain(definition.sim.to_dict())
     args = [(str(out_dir), run_id, task, seed, sim, overwrite) for run_id, task, seed in todo]
-    written: list[dict] = []
-    if jobs == 1 or len(args) <= 1:
-        for a in track(args, f"recording {definition.name}", total=len(args), enabled=progress):
-            written.append(_record_one(*a))
-    else:
-        # Ctrl-C or a failed run stops the pool: runs in progress are killed and leave a .partial file, which
-        # the next recording deletes and redoes; finished runs are complete files and stay. Workers die with
-        # this process (nistbench.workers), so none outlives the lock.
-        with process_pool(min(jobs, len(args)), initializer=ignore_sigint) as pool:
-            futures = [pool.submit(_record_one, *a) for a in args]
-            for f in track(cf.as_completed(futures), f"recording {definition.name}", total=len(futures),
-                           enabled=progress):
-                written.append(f.result())
+    # Ctrl-C or a failed run stops the workers: runs in progress are killed and leave a .partial file, which the
+    # next recording deletes and redoes; finished runs are complete files and stay. Local workers die with this
+    # process (nistbench.workers), so none outlives the lock.
+    tasks = [Task(a[1], _record_task, a) for a in args]
+    work = run_tasks(tasks, jobs=max(1, min(jobs, len(args))), initializer=ignore_sigint, engine=engine)
+    written = [r for _, r in track(work, f"recording {definition.name}", total=len(tasks), enabled=progress)]
     return RecordSummary(written=written, kept=kept)
+
+
+def _record_task(_shared, *args) -> dict:
+    return _record_one(*args)
 
 
 def outcome_table(runs: list[dict]) -> dict[str, dict[str, int]]:
