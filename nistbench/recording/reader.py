@@ -9,14 +9,13 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from nistbench.errors import CorruptError, DomainError, FormatError, ImageDecodeError, StreamError
-from nistbench.recording import cdr
 from nistbench.recording.cdr import DECODERS
 from nistbench.recording.metadata import RunInfo, TaskInfo
 from nistbench.recording.scan import Scan, Strict, scan_file
@@ -113,9 +112,10 @@ class Run:
             raise DomainError(f"attachment domain.yaml is not UTF-8 text (byte {exc.start} is {raw[exc.start]:#04x})",
                               path=self.path) from None
         try:
-            return parse_domain(text, label=f"{self.path.name}:domain.yaml")
-        except DomainError:
-            raise
+            try:
+                return _parse_domain(text)  # the runs of a dataset attach the same text
+            except DomainError:
+                return parse_domain(text, label=f"{self.path.name}:domain.yaml")  # the error, naming the file
         except yaml.YAMLError as exc:  # yaml's reader refuses control characters before parsing starts
             raise DomainError(f"attachment domain.yaml is not a domain: {' '.join(str(exc).split())}",
                               path=self.path) from None
@@ -153,6 +153,13 @@ class Run:
             raise ImageDecodeError(f"{where} decodes to {array.shape[1]}x{array.shape[0]} pixels, not the "
                                    f"{header.width}x{header.height} its header declares", path=self.path)
         return array
+
+
+@lru_cache(maxsize=8)
+def _parse_domain(text: str):
+    from nistbench.domain import parse_domain
+
+    return parse_domain(text)
 
 
 def read_run(path: str | Path, *, streams: tuple[str, ...] | None = None) -> Run:
@@ -324,51 +331,78 @@ def _time_span(sink: Strict, messages: dict[str, list]) -> None:
                              f"({lo}..{hi} ns); the streams of a run lie within {MAX_RUN_SPAN_NS / 3600e9:.0f} h")
 
 
-def _stamped_size(frame_id: str, n: int) -> int:
-    """Bytes of a stamped n-vector message (encapsulation, stamp, frame id, padding, n float64)."""
-    head = 12 + len(frame_id.encode()) + 1
-    return 4 + head + (-head) % 8 + 8 * n
+# CDR sizes from a decoded row: ``o`` is the offset after the encapsulation header, where alignment counts from.
+def _string(o: int, s: str) -> int:
+    return o + (-o) % 4 + 4 + len(s.encode()) + 1
 
 
-# The CDR bytes of a decoded row, for the types whose size depends on more than the frame id.
-_ENCODE = {
-    "sensor_msgs/msg/CompressedImage": lambda r: cdr.encode_compressed_image(*r),
-    "sensor_msgs/msg/CameraInfo": lambda r: cdr.encode_camera_info(
-        r[0], r[1], height=r[2], width=r[3], distortion_model=r[4], d=r[5], k=r[6], r=r[7], p=r[8], binning_x=r[9],
-        binning_y=r[10], roi=r[11]),
-    "nistbench_msgs/msg/Primitive": lambda r: cdr.encode_primitive(*r),
-    "nistbench_msgs/msg/SymbolicState": lambda r: cdr.encode_symbolic_state(*r),
-    "nistbench_msgs/msg/Belief": lambda r: cdr.encode_belief(r[0], r[1], r[2], r[3], list(r[4]),
-                                                             list(r[4].values())),
-    "nistbench_msgs/msg/Decision": lambda r: cdr.encode_decision(*r),
+def _u32(o: int) -> int:
+    return o + (-o) % 4 + 4
+
+
+def _f64s(o: int, n: int) -> int:
+    return o + (-o) % 8 + 8 * n if n else o
+
+
+def _strings(o: int, values) -> int:
+    o = _u32(o)
+    for s in values:
+        o = _string(o, s)
+    return o
+
+
+def _head(frame_id: str) -> int:  # builtin_interfaces/Time, then the frame id
+    return _string(8, frame_id)
+
+
+def _camera_info_size(r: tuple) -> int:
+    o = _string(_u32(_u32(_head(r[1]))), r[4])
+    o = _f64s(_f64s(_f64s(_f64s(_u32(o), len(r[5])), 9), 9), 12)
+    for _ in range(6):  # binning x, y; roi x, y, height, width
+        o = _u32(o)
+    return o + 1  # roi do_rectify
+
+
+def _symbolic_state_size(r: tuple) -> int:
+    o = _strings(_string(_head(r[1]), r[2]), r[3])
+    o = _u32(o) + len(r[3])
+    return _f64s(_u32(_strings(o, r[4])), len(r[4]))
+
+
+# The bytes after the encapsulation header of a message whose decoded row is ``r`` (stamp, frame id, *fields).
+_CDR_SIZE = {
+    "geometry_msgs/msg/PoseStamped": lambda r: _f64s(_head(r[1]), 7),
+    "geometry_msgs/msg/TwistStamped": lambda r: _f64s(_head(r[1]), 6),
+    "geometry_msgs/msg/WrenchStamped": lambda r: _f64s(_head(r[1]), 6),
+    "sensor_msgs/msg/CompressedImage": lambda r: _u32(_string(_head(r[1]), r[2])) + len(r[3]),
+    "sensor_msgs/msg/CameraInfo": _camera_info_size,
+    "nistbench_msgs/msg/Primitive": lambda r: _f64s(_u32(_strings(_u32(_string(_head(r[1]), r[2])), r[4])),
+                                                    len(r[4])),
+    "nistbench_msgs/msg/SymbolicState": _symbolic_state_size,
+    "nistbench_msgs/msg/Belief": lambda r: _f64s(_u32(_strings(_string(_string(_head(r[1]), r[2]), r[3]), r[4])),
+                                                 len(r[4])),
+    "nistbench_msgs/msg/Decision": lambda r: _string(_string(_string(_head(r[1]), r[2]), r[3]), r[4]),
 }
-_STAMPED = {"geometry_msgs/msg/PoseStamped": 7, "geometry_msgs/msg/TwistStamped": 6,
-            "geometry_msgs/msg/WrenchStamped": 6}
 
 
 def _payload_excess(schema: str, rows: list[tuple], messages: list) -> tuple[int, int] | None:
-    """(index, bytes) of the first message whose bytes go on after its CDR payload (or end before it), else None.
+    """(index, bytes) of the first message whose bytes go on after its CDR payload, else None.
 
-    A decoder reads the fields it knows and stops, so the bytes it read are those of the row re-encoded."""
-    if schema in _STAMPED:
-        n, sizes = _STAMPED[schema], {}
-        for k, (row, message) in enumerate(zip(rows, messages)):
-            size = sizes.get(row[1])
-            if size is None:
-                size = sizes[row[1]] = _stamped_size(row[1], n)
-            if len(message.data) != size:
-                return k, len(message.data) - size
+    A decoder reads the fields it knows and stops; the size of those fields follows from the row it gave."""
+    size = _CDR_SIZE.get(schema)
+    if size is None:
         return None
-    encode = _ENCODE.get(schema)
-    if encode is None:
-        return None
+    stamped = schema.startswith("geometry_msgs/")  # the size depends on the frame id alone
+    sizes: dict[str, int] = {}
     for k, (row, message) in enumerate(zip(rows, messages)):
-        try:
-            size = len(encode(row))
-        except (ValueError, UnicodeEncodeError, struct.error):  # a row no writer can produce: the decode said
-            continue
-        if len(message.data) != size:
-            return k, len(message.data) - size
+        if stamped:
+            expected = sizes.get(row[1])
+            if expected is None:
+                expected = sizes[row[1]] = 4 + size(row)
+        else:
+            expected = 4 + size(row)
+        if len(message.data) != expected:
+            return k, len(message.data) - expected
     return None
 
 
