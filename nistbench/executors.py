@@ -202,6 +202,7 @@ def _connect(ray, engine: Engine, jobs: int) -> bool:
         return False
     env = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
            "RAY_USAGE_STATS_ENABLED": "0"}
+    env.update({k: os.environ[k] for k in ("MUJOCO_GL", "PYOPENGL_PLATFORM") if k in os.environ})  # rendering
     kwargs = dict(include_dashboard=False, log_to_driver=True, configure_logging=False,
                   runtime_env={"env_vars": env})
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
