@@ -242,17 +242,20 @@ def _probe(address: str, timeout_s: float = 5.0) -> None:
 def _raise_task_error(ray, exc: Exception, name: str, retries: int) -> None:
     """A failed Ray task as the error it raised: a NistbenchError as itself (one line), a worker that cannot
     import nistbench or a task lost more often than its retries as an ExecutorError."""
+    import re
+
+    cause = getattr(exc, "cause", None)
+    missing = re.search(r"No module named '([\w.]+)'", str(exc))
+    if missing or isinstance(cause, ModuleNotFoundError):
+        module = missing.group(1) if missing else getattr(cause, "name", "nistbench")
+        raise ExecutorError(f"a Ray worker cannot import {module} (task {name}): install nistbench and its pins "
+                            f"on every node of the cluster") from None
     if not isinstance(exc, ray.exceptions.RayTaskError):
         raise ExecutorError(f"Ray lost task {name} ({type(exc).__name__}) and its {retries} retries: a worker "
                             f"or node kept dying") from None
-    cause = getattr(exc, "cause", None)
     if isinstance(cause, NistbenchError):
         raise cause from None
-    text = str(exc)
-    if isinstance(cause, ModuleNotFoundError) or "No module named 'nistbench" in text:
-        raise ExecutorError("a Ray worker cannot import nistbench: install it (and its pins) on every node of "
-                            "the cluster") from None
-    if isinstance(exc, ray.exceptions.RayTaskError) and cause is not None:
+    if cause is not None:
         raise cause
     raise exc
 

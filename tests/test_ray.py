@@ -120,6 +120,29 @@ def test_an_address_where_no_cluster_answers_is_one_line():
         Engine("dask")
 
 
+def test_a_task_error_is_its_own_line_and_a_module_workers_lack_is_named(tmp_path, monkeypatch):
+    from nistbench.bench.cells import fold_frames
+    from nistbench.errors import EvalError
+    from nistbench.executors import Shared
+
+    ray.init(num_cpus=1, include_dashboard=False, _node_ip_address="127.0.0.1")  # one Ray for both cases
+    try:
+        overlap = {"fold": 0, "train": ["a"], "val": [], "test": ["a"]}
+        with pytest.raises(EvalError, match="fold 0: test run\\(s\\) a are also training or validation runs"):
+            list(run_tasks([Task("f", fold_frames, (overlap,))], engine=Engine("ray"),
+                           shared=Shared(pd.DataFrame({"run_id": ["a"]}))))
+        (tmp_path / "only_on_the_driver.py").write_text("def task(shared):\n    return 1\n")
+        monkeypatch.syspath_prepend(str(tmp_path))  # importable here, not in Ray's workers
+        import only_on_the_driver
+
+        with pytest.raises(ExecutorError, match="a Ray worker cannot import only_on_the_driver \\(task t\\): "
+                                                "install nistbench and its pins on every node"):
+            list(run_tasks([Task("t", only_on_the_driver.task)], engine=Engine("ray")))
+        assert ray.is_initialized()  # a Ray it did not start is left running
+    finally:
+        ray.shutdown()
+
+
 def _ray_start(*args: str, env: dict) -> None:
     subprocess.run([RAY, "start", "--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--disable-usage-stats",
                     *args], check=True, env=env, capture_output=True, timeout=120)
