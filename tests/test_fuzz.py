@@ -4,7 +4,8 @@ NistbenchError, in bounded time, and never changes the file.
 Mutants: bit flips (anywhere, and in the last kilobyte: summary and footer), truncations, zeroed ranges,
 duplicated ranges and edited length fields of records. For each, ``read_run`` returns the original data or raises
 a NistbenchError; ``doctor``'s check returns a report (the original data when it says ok) or raises one;
-``recover`` writes only messages the original holds (or raises one); no call takes more than ``CALL_LIMIT_S``.
+``recover`` writes only messages the original holds, every message of the chunks the mutation left untouched, in a
+file ``read_run`` reads (or raises one); no call takes more than ``CALL_LIMIT_S``.
 ``NISTBENCH_FUZZ_SEED`` and ``NISTBENCH_FUZZ_MUTANTS`` run other or more mutants.
 """
 
@@ -14,6 +15,7 @@ import collections
 import os
 import signal
 import struct
+import time
 from contextlib import contextmanager
 
 import numpy as np
@@ -26,7 +28,7 @@ from nistbench.recording.doctor import check, recover
 from nistbench.recording.scan import scan_file
 
 SEED = int(os.environ.get("NISTBENCH_FUZZ_SEED", "0"))
-MUTANTS = int(os.environ.get("NISTBENCH_FUZZ_MUTANTS", "300"))
+MUTANTS = int(os.environ.get("NISTBENCH_FUZZ_MUTANTS", "600"))
 CALL_LIMIT_S = 5.0
 KINDS = ("flip", "flip-tail", "truncate", "zero", "duplicate", "length")
 
@@ -37,9 +39,12 @@ class Hang(Exception):
 
 @contextmanager
 def time_limit(seconds: float, what: str):
+    """Raise Hang in the block after ``seconds``; pytest-timeout's own alarm (if set) is put back after it."""
     def alarm(signum, frame):
         raise Hang(f"{what} took more than {seconds} s")
 
+    outer = signal.getitimer(signal.ITIMER_REAL)[0]
+    start = time.monotonic()
     previous = signal.signal(signal.SIGALRM, alarm)
     signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
@@ -47,6 +52,8 @@ def time_limit(seconds: float, what: str):
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+        if outer:
+            signal.setitimer(signal.ITIMER_REAL, max(0.001, outer - (time.monotonic() - start)))
 
 
 def record_offsets(data: bytes) -> list[int]:
@@ -146,6 +153,7 @@ def one_mutant(mutant, where, original, originals, target, intact: set, header_h
     try:
         with time_limit(CALL_LIMIT_S, "doctor check"):
             report = check(mutant)
+        assert all("\n" not in p.message for p in report.problems), "a multi-line problem"
         if report.ok:
             assert same_run(report.run, original), "doctor said ok, but the data differ"
         outcomes.append("doctor: ok" if report.ok else "doctor: problems")
@@ -158,6 +166,13 @@ def one_mutant(mutant, where, original, originals, target, intact: set, header_h
         assert kept <= originals, "recovery wrote messages the original lacks"
         assert intact <= kept, f"recovery lost {len(intact - kept)} messages of intact chunks"
         outcomes.append("recover: all" if kept == originals else "recover: partial")
+        try:
+            with time_limit(CALL_LIMIT_S, "read_run of the recovered file"):
+                read_run(target)
+            outcomes.append("recovered file: read")
+        except NistbenchError as exc:  # a stream the damage emptied, a lost 'run' record: one line too
+            assert "\n" not in str(exc), f"a multi-line error: {exc}"
+            outcomes.append("recovered file: refused")
     except NistbenchError:
         assert header_hit or not intact, "recovery refused a file whose header is intact"
         outcomes.append("recover: refused")
@@ -202,3 +217,8 @@ def test_mutants_are_damage(make_run, kind):
     rng = np.random.default_rng(1)
     changed = [mutate(data, kind, rng, record_offsets(data))[0] != data for _ in range(20)]
     assert sum(changed) >= 18
+
+
+def test_time_limit_catches_a_hang():
+    with pytest.raises(Hang, match="took more than 0.1 s"), time_limit(0.1, "a sleep"):
+        time.sleep(2)

@@ -129,8 +129,8 @@ def test_zstd_bomb_is_refused_before_it_decompresses(make_run, tmp_path):
     frame = zstandard.ZstdCompressor(level=19).compress(bytes(16 << 20))
     bomb = frame * 64  # 64 frames of 16 MiB: 1 GiB
     assert len(bomb) < 40_000
-    damaged, chunk = with_chunk(path, tmp_path / "bomb.mcap", 1,
-                                chunk_record(0, 0, b"", declared=1 << 30, compressed=bomb, crc=0))
+    damaged, _ = with_chunk(path, tmp_path / "bomb.mcap", 1,
+                            chunk_record(0, 0, b"", declared=1 << 30, compressed=bomb, crc=0))
     ms = timed_refusal(damaged, f"more than the {MAX_CHUNK_BYTES >> 20} MiB", 0.5)
     print(f"1 GiB zstd bomb refused in {ms:.1f} ms")
 
@@ -250,7 +250,7 @@ def chunk_messages(path, chunk):
 @pytest.mark.parametrize("bit", [3, 11, 20, 45])
 def test_a_flipped_bit_in_a_chunk_length_loses_nothing(make_run, tmp_path, bit):
     """The chunk's own fields say where it ends and its CRC says they are right: recovery keeps every message."""
-    path, s = make_run(n=1600)
+    path, _ = make_run(n=1600)
     total = summary(path).statistics.message_count
     chunk = summary(path).chunk_indexes[2]
 
@@ -341,14 +341,14 @@ def test_duplicated_chunk_is_kept_once(make_run, tmp_path):
 def test_summary_crc(make_run, tmp_path):
     """A flipped bit in the summary's schema name: info and doctor refuse instead of showing a wrong name."""
     path, _ = make_run()
-    start = summary(path).chunk_indexes  # the summary section starts after the data end record
     data = path.read_bytes()
+    summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 20)[0]  # the footer's first field
     at = data.rfind(b"geometry_msgs/msg/PoseStamped") + len("geometry_msgs/msg/PoseStampe")
+    assert at > summary_start  # the schema record the summary repeats
 
     def flip(d):
         d[at] ^= 0x20  # PoseStamped -> PoseStampeD
 
-    assert start and at > data.find(b"\x0f\x04\x00\x00\x00\x00\x00\x00\x00")
     damaged = damage(path, tmp_path / "summary.mcap", flip)
     one_line(damaged, errors.CorruptError, "summary section CRC does not match")
     info = runner.invoke(app, ["info", str(damaged)])
@@ -391,7 +391,10 @@ def test_bytes_after_the_cdr_payload(make_run, tmp_path, stream):
 def test_publish_time_going_backwards(make_run, tmp_path):
     path, _ = make_run()
     topic = CHANNEL_BY_STREAM["wrench"].topic
-    edit = lambda t, m: dataclasses.replace(m, publish_time=0) if t == topic and m.sequence == 5 else m  # noqa: E731
+
+    def edit(t, m):
+        return dataclasses.replace(m, publish_time=0) if t == topic and m.sequence == 5 else m
+
     one_line(rewrite(path, tmp_path / "pub.mcap", message=edit), errors.StreamError,
              f"publish times go backwards in {topic} at message 5")
 
@@ -400,7 +403,10 @@ def test_one_stream_far_off_the_others(make_run, tmp_path):
     path, _ = make_run()
     topic = CHANNEL_BY_STREAM["truth"].topic
     years = int(200 * 365.25 * 24 * 3600 * 1e9)
-    edit = lambda t, m: dataclasses.replace(m, log_time=m.log_time + years) if t == topic else m  # noqa: E731
+
+    def edit(t, m):
+        return dataclasses.replace(m, log_time=m.log_time + years) if t == topic else m
+
     one_line(rewrite(path, tmp_path / "far.mcap", message=edit), errors.StreamError,
              f"log times of {topic} (")
     message = [p.message for p in check(tmp_path / "far.mcap").problems]
@@ -410,7 +416,10 @@ def test_one_stream_far_off_the_others(make_run, tmp_path):
 def test_log_time_past_2262_is_one_line(make_run, tmp_path):
     path, _ = make_run()
     topic = CHANNEL_BY_STREAM["wrench"].topic
-    edit = lambda t, m: dataclasses.replace(m, log_time=2**64 - 1) if t == topic and m.sequence == 299 else m  # noqa: E731
+
+    def edit(t, m):
+        return dataclasses.replace(m, log_time=2**64 - 1) if t == topic and m.sequence == 299 else m
+
     one_line(rewrite(path, tmp_path / "late.mcap", message=edit), errors.StreamError, "log time")
 
 
@@ -420,10 +429,10 @@ def test_names_that_are_not_the_domains(make_run, tmp_path):
 
     def rename(t, m):
         if t == truth and m.sequence == 1:
-            stamp, frame, state, predicates, measures = cdr.decode_symbolic_state(m.data)
+            stamp, frame, _, predicates, measures = cdr.decode_symbolic_state(m.data)
             return dataclasses.replace(m, data=cdr.encode_symbolic_state(stamp, frame, "Flying", predicates, measures))
         if t == primitive and m.sequence == 0:
-            stamp, frame, name, index, params = cdr.decode_primitive(m.data)
+            stamp, frame, _, index, params = cdr.decode_primitive(m.data)
             return dataclasses.replace(m, data=cdr.encode_primitive(stamp, frame, "Dance", index, params))
         return m
 
@@ -445,7 +454,7 @@ def test_a_garbage_domain_attachment(make_run, tmp_path, text, pattern):
                       else data)
     run = read_run(damaged)
     with pytest.raises(errors.DomainError):
-        run.domain
+        _ = run.domain
     with pytest.raises(errors.DomainError):  # the frames table (and export) read the domain: one line too
         run_frames(run)
     one_line(damaged, errors.FormatError, pattern, strict=False)

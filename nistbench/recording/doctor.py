@@ -140,9 +140,10 @@ class Recovery:
 
 
 def _restore_lost_channels(scan: Scan) -> None:
-    """nistbench registers every v1 channel up front, in format order (ids 1..7, schemas likewise): when a
-    damaged first chunk took the channel records with it (and the summary does not repeat them intact), rebuild
-    them from the format, so the messages of the intact chunks are kept; likewise a v1 channel's lost schema."""
+    """nistbench registers every v1 channel up front, in format order (ids 1..7, closed-loop runs 8 and 9; schemas
+    likewise): when a damaged first chunk took the channel records with it, and the summary does not repeat them
+    intact (its CRC matches), rebuild them from the format, so the messages of the intact chunks are kept;
+    likewise a v1 channel's schema that was lost or does not match the format's definition."""
     from mcap.records import Channel, Schema
 
     from nistbench.recording.schema import (
@@ -150,25 +151,51 @@ def _restore_lost_channels(scan: Scan) -> None:
         CHANNELS,
         MESSAGE_ENCODING,
         SCHEMA_ENCODING,
+        matches_definition,
         message_definition,
     )
 
     if scan.header is None or not scan.header.library.startswith("nistbench"):
         return
+    if not scan.summary_ok:  # a damaged summary's stand-ins are not to be trusted: the format's are
+        for kind, record_id in scan.from_summary:
+            (scan.schemas if kind == "schema" else scan.channels).pop(record_id, None)
 
     def schema(schema_id: int, name: str) -> Schema:
         return Schema(id=schema_id, name=name, encoding=SCHEMA_ENCODING, data=message_definition(name).encode())
 
     for channel_id, spec in enumerate(CHANNELS, start=1):
-        if channel_id in scan.channels or channel_id not in scan.messages:
-            continue
-        scan.schemas.setdefault(channel_id, schema(channel_id, spec.schema))
+        if channel_id in scan.channels or (spec.closed_loop and channel_id not in scan.messages):
+            continue  # every run has the first seven (a recording registers them first); closed-loop ones 8, 9
+        scan.schemas.pop(channel_id, None)
         scan.channels[channel_id] = Channel(id=channel_id, topic=spec.topic, message_encoding=MESSAGE_ENCODING,
                                             schema_id=channel_id, metadata={"offered_qos_profiles": spec.qos})
     for channel in scan.channels.values():
         spec = CHANNEL_BY_TOPIC.get(channel.topic)
-        if spec is not None and channel.schema_id not in scan.schemas:
+        have = scan.schemas.get(channel.schema_id)
+        if spec is not None and (have is None or have.name != spec.schema or have.encoding != SCHEMA_ENCODING
+                                 or not matches_definition(spec.schema, have.data)):
             scan.schemas[channel.schema_id] = schema(channel.schema_id, spec.schema)
+
+
+def _valid_metadata(scan: Scan) -> list:
+    """The metadata records to keep: a ``run`` or ``task`` record that does not parse (damage the data-section
+    CRC sees but cannot place) is left out, and said so."""
+    from nistbench.recording.metadata import RunInfo, TaskInfo
+
+    kinds = {cls.metadata_name: cls for cls in (RunInfo, TaskInfo)}
+    kept = []
+    for m in scan.metadata:
+        cls = kinds.get(m.name)
+        if cls is not None:
+            try:
+                cls.from_metadata(m.metadata)
+            except FormatError as exc:
+                scan.problems.append(Problem(FormatError, f"metadata record {m.name!r} is damaged ({exc.message}); "
+                                                          "left out"))
+                continue
+        kept.append(m)
+    return kept
 
 
 def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool = False) -> Recovery:
@@ -199,7 +226,7 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
                 continue  # its schema was lost: the channel cannot be decoded
             channel_ids[cid] = writer.register_channel(c.topic, c.message_encoding,
                                                        schema_ids.get(c.schema_id, 0), c.metadata)
-        for m in scan.metadata:
+        for m in _valid_metadata(scan):
             writer.add_metadata(m.name, m.metadata)
         for a in scan.attachments:
             writer.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)

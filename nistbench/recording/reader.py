@@ -86,11 +86,13 @@ class Run:
 
     @property
     def start_ns(self) -> int:
-        return int(min(df["t_ns"].iloc[0] for df in self.streams.values() if len(df)))
+        """The first log time of any stream (a run without messages: its start time)."""
+        return int(min((df["t_ns"].iloc[0] for df in self.streams.values() if len(df)),
+                       default=self.info.start_time_ns))
 
     @property
     def end_ns(self) -> int:
-        return int(max(df["t_ns"].iloc[-1] for df in self.streams.values() if len(df)))
+        return int(max((df["t_ns"].iloc[-1] for df in self.streams.values() if len(df)), default=self.start_ns))
 
     @property
     def duration_s(self) -> float:
@@ -394,7 +396,7 @@ def _payload_excess(schema: str, rows: list[tuple], messages: list) -> tuple[int
         return None
     stamped = schema.startswith("geometry_msgs/")  # the size depends on the frame id alone
     sizes: dict[str, int] = {}
-    for k, (row, message) in enumerate(zip(rows, messages)):
+    for k, (row, message) in enumerate(zip(rows, messages, strict=True)):
         if stamped:
             expected = sizes.get(row[1])
             if expected is None:

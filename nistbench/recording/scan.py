@@ -57,9 +57,9 @@ _NAMES = {
 }
 _FRAME = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
-_CHUNK = struct.Struct("<QQQII")
+_CHUNK = struct.Struct("<QQQII")  # start time, end time, uncompressed size, uncompressed CRC, compression length
 _DATA_ONLY = {Opcode.HEADER, Opcode.MESSAGE, Opcode.CHUNK, Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT, Opcode.METADATA,
-              Opcode.DATA_END}  # records a summary section never holds  # start time, end time, uncompressed size, uncompressed CRC, compression length
+              Opcode.DATA_END}  # records a summary section never holds
 # where a record may start: an MCAP opcode, then a length below 4 GiB (its upper four bytes zero)
 _CANDIDATE = re.compile(rb"(?=[\x01-\x0f][\x00-\xff]{4}\x00\x00\x00\x00)", re.DOTALL)
 
@@ -125,6 +125,7 @@ class Scan:
     summary_ok: bool = False  # the footer's summary CRC is present and matches
     chunk_indexes: list[ChunkIndex] = field(default_factory=list)
     statistics: Statistics | None = None
+    from_summary: set[tuple[str, int]] = field(default_factory=set)  # ("schema" or "channel", id): the summary's
 
     @property
     def message_count(self) -> int:
@@ -409,10 +410,14 @@ class _Scanner:
         scan = self.scan
         if opcode == Opcode.SCHEMA:
             schema = Schema.read(_stream(body))
-            scan.schemas.setdefault(schema.id, schema)
+            if schema.id not in scan.schemas:
+                scan.schemas[schema.id] = schema
+                scan.from_summary.add(("schema", schema.id))
         elif opcode == Opcode.CHANNEL:
             channel = Channel.read(_stream(body))
-            scan.channels.setdefault(channel.id, channel)
+            if channel.id not in scan.channels:
+                scan.channels[channel.id] = channel
+                scan.from_summary.add(("channel", channel.id))
         elif opcode == Opcode.CHUNK_INDEX:
             scan.chunk_indexes.append(ChunkIndex.read(_stream(body)))
         elif opcode == Opcode.STATISTICS:
@@ -422,6 +427,9 @@ class _Scanner:
         scan = self.scan
         scan.summary_start, scan.chunk_indexes, scan.statistics = None, [], None
         scan.complete = scan.summary_ok = False
+        for kind, record_id in scan.from_summary:  # what that stray summary stood in for is lost again
+            (scan.schemas if kind == "schema" else scan.channels).pop(record_id, None)
+        scan.from_summary.clear()
 
     def footer(self, pos: int, body: bytes) -> int | None:
         """The footer ends the file; tolerant, one followed by more records was a stray copy: go on after it."""
