@@ -8,7 +8,10 @@ Measured (each engine on the same work, one after the other, Ray's start-up and 
 1. the quick-scale eval: a 4-task x 3-run quick dataset, leave-one-task-out, Manual + Pred-MF + State-MF,
    1 seed (12 fold units), ``--jobs 2``;
 2. closed-loop trials: Manual and Oracle on dsub and usb, ``--trials`` each (40 by default), ``--jobs 2``;
-3. Ray's own cost per task: 200 empty tasks on the running local Ray.
+3. Ray's own cost per task: 200 empty tasks on the running local Ray;
+4. how a fold's frames reach a task: 8 tasks that each need a frames table of nist-sim-v1's shape at a quarter of
+   its rows (7,500 frames x 3 views of 1,280 embedding dims, float32: about 115 MB), through Ray's object store
+   (``ray.put`` once, as ``--executor ray`` does) against each task reading the table's Parquet file.
 
 Then the scaling prediction of the full published benchmark (both protocols, the ten benchmark methods, 3 seeds)
 and of a 1,200-run recording on 8, 32 and 128 cores, from the published cells' fit and predict seconds (the cost of
@@ -102,6 +105,7 @@ def main() -> int:
         n = 200
         empty = [Task(f"t{i}", _nothing) for i in range(n)]
         overhead_s = _timed(lambda: list(run_tasks(empty, jobs=args.jobs, engine=Engine("ray")))) * args.jobs / n
+        store_s, parquet_s, mb = _shared_input(tmp, ray, args.jobs)
         ray.shutdown()
         record_per_run = record_s * args.jobs / len(ds.run_ids)
 
@@ -110,6 +114,8 @@ def main() -> int:
         print(f"{label:32} {local:8.1f} {on_ray:8.1f} {ratio:9.2f}")
     print(f"Ray start-up {startup_s:.1f} s; per task {overhead_s * 1e3:.1f} ms of a core; quick recording "
           f"{record_per_run:.2f} s of a core per run (64 px)")
+    print(f"a {mb:.0f} MB frames table to 8 tasks: object store {store_s:.2f} s, Parquet read per task "
+          f"{parquet_s:.2f} s ({parquet_s / store_s:.1f}x)")
     kfold, loto = fold_costs("kfold"), fold_costs("loto")
     print("\npredicted wall time (published nist-sim-v1 cells; fold units: kfold "
           f"{len(kfold)}, loto {len(loto)}; largest {max(kfold + loto) / 60:.1f} min)")
@@ -126,6 +132,39 @@ def main() -> int:
 
 def _nothing(_shared) -> None:
     return None
+
+
+def _rows(table) -> int:
+    return len(table)
+
+
+def _read_rows(_shared, path: str) -> int:
+    import pandas as pd
+
+    return len(pd.read_parquet(path))
+
+
+def _shared_input(tmp: Path, ray, jobs: int) -> tuple[float, float, float]:
+    """Wall seconds for 8 tasks to get the table: through the object store, and by reading Parquet each."""
+    import numpy as np
+    import pandas as pd
+
+    from nistbench.executors import Engine, Shared, Task, run_tasks
+
+    rng = np.random.default_rng(0)
+    table = pd.DataFrame(rng.normal(size=(7_500, 3 * 1280)).astype(np.float32),
+                         columns=[f"emb:{v}:{i}" for v in range(3) for i in range(1280)])
+    path = tmp / "frames.parquet"
+    table.to_parquet(path)
+    tasks = [Task(f"t{i}", _rows_task) for i in range(8)]
+    store_s = _timed(lambda: list(run_tasks(tasks, jobs=jobs, shared=Shared(table), engine=Engine("ray"))))
+    reads = [Task(f"r{i}", _read_rows, (str(path),)) for i in range(8)]
+    parquet_s = _timed(lambda: list(run_tasks(reads, jobs=jobs, engine=Engine("ray"))))
+    return store_s, parquet_s, table.memory_usage().sum() / 1e6
+
+
+def _rows_task(shared) -> int:
+    return _rows(shared)
 
 
 if __name__ == "__main__":
