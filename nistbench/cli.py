@@ -402,7 +402,8 @@ def eval_(
     protocol: Annotated[str, typer.Option(help="kfold (5 folds over runs) or loto (leave one task out).")],
     methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: the paper's eight, "
                                                         "State-HF, Filter-HF).")] = None,
-    jobs: Annotated[int, typer.Option(min=1, help="Folds run in parallel processes.")] = 1,
+    jobs: Annotated[int, typer.Option(min=1, help="Folds (and the image embeddings of runs not cached yet) run in "
+                                                  "parallel processes.")] = 1,
     out_dir: Annotated[Optional[Path], typer.Option("--out", help="Results folder (default: "
                                                                "benchmarks/results/<dataset>/<protocol>).")] = None,
     labels: Annotated[str, typer.Option(help="Label set: annotator name under labels/<dataset>/, or a folder.")]
@@ -638,9 +639,9 @@ def labels_check(
     if not problems:
         out.print(_styled(("ok", "green"), f" {labelset.folder}: {len(ds.run_ids)} runs labelled, no problems"))
         return
-    for run_id, found in problems.items():
+    for path, found in problems.items():
         for p in found:
-            _error("error:", f"{run_id}: {p}")
+            _error("error:", f"{path}: {p}")
     raise typer.Exit(2)
 
 
@@ -650,15 +651,22 @@ def labels_agree(
     b: Annotated[str, typer.Argument(help="Second label set (annotator name, or a folder).")],
     dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder the labels are for.")],
     root: Annotated[Path, _ROOT] = Path("labels"),
+    domain: Annotated[str, typer.Option(help="Domain spec: a name or a YAML file.")] = "insertion",
 ) -> None:
-    """Frame agreement, Cohen's kappa, per-state F1 and boundary offsets of B against A."""
+    """Frame agreement, Cohen's kappa, per-state F1 and boundary offsets of B against A; both sets are checked
+    first (as by `labels check`, over the runs both label) and any problem is an error line, exit 2."""
     from nistbench.dataset import Dataset
     from nistbench.domain import load_domain
     from nistbench.labels.agreement import agreement
+    from nistbench.labels.labelset import LabelProblems
 
     ds = Dataset.open(dataset)
-    r = agreement(ds, _labelset(root, dataset, a), _labelset(root, dataset, b),
-                  order=load_domain().state_names)
+    try:
+        r = agreement(ds, _labelset(root, dataset, a), _labelset(root, dataset, b), load_domain(domain))
+    except LabelProblems as exc:
+        for line in exc.lines:
+            _error("error:", line)
+        raise typer.Exit(2) from None
     out.print(f"{r['runs']} runs, {r['frames']} frames: agreement {r['agreement']:.3f}, Cohen's kappa "
               f"{r['kappa']:.3f}, mean F1 {r['mean_f1']:.3f}")
     out.print(f"boundaries: {r['boundaries']} ({r['unmatched']} unmatched), offset |b - a| median "

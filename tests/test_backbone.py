@@ -156,3 +156,20 @@ def test_simclr_pretraining_lowers_its_loss():
     _, mean, std, history = pretrain(images, SimCLRConfig(input_px=32, widths=(8, 16), epochs=6, batch_size=32))
     assert history[-1]["loss"] < history[0]["loss"]
     assert len(mean) == 3 and all(s > 0 for s in std)
+
+
+def test_embedding_in_worker_processes_gives_the_same_bits_as_in_this_process(estimation_split, tmp_path):
+    import shutil
+
+    from nistbench.dataset import Dataset, frames
+    from nistbench.estimation.embeddings import cache_path, embedding_columns, with_embeddings
+
+    ds = estimation_split[0]
+    here = with_embeddings(frames(ds), ds, views=1)  # cached by the fixture, embedded in one process
+    shutil.copytree(ds.root / "runs", tmp_path / "d" / "runs")
+    copy = Dataset.open(tmp_path / "d")
+    parallel = with_embeddings(frames(copy), copy, views=1, jobs=2)
+    backbone = load_backbone("nist-simclr")
+    assert all(cache_path(copy, r, backbone, 1).exists() for r in copy.run_ids)  # each run embedded by a task
+    columns = embedding_columns(backbone.dim, 0) + embedding_columns(backbone.dim, 1)  # the clean and one augmented view
+    np.testing.assert_array_equal(parallel[columns].to_numpy(), here[columns].to_numpy())

@@ -118,7 +118,7 @@ class Prepared:
     resolved: dict
 
 
-def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
+def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine: Engine | None = None) -> Prepared:
     """Check the dataset, labels and splits, and build the frames table every cell reads."""
     from nistbench.dataset import Dataset
     from nistbench.estimation.backbone import load_backbone
@@ -142,7 +142,8 @@ def prepare(config: EvalConfig, *, progress: bool = False) -> Prepared:
     backbone = load_backbone(config.backbone)
     _check_pretraining(backbone, config, split["folds"])
     if any("visual" in getattr(REGISTRY[m], "modalities", ()) for m in config.methods):  # image methods only
-        table = with_embeddings(table, ds, backbone=backbone, views=config.views, progress=progress)
+        table = with_embeddings(table, ds, backbone=config.backbone, views=config.views, progress=progress,
+                                jobs=jobs, engine=engine)
     resolved = {"format": FORMAT, "nistbench": __version__, **asdict(config), "methods": list(config.methods),
                 "dataset_name": ds.name, "splits_file": str(path), "backbone_fingerprint": backbone.fingerprint,
                 "runs": {r: c for r, c in zip(ds.manifest["run_id"], ds.manifest["content_key"])},
@@ -216,7 +217,7 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
     from nistbench.progress import track
 
     out = Path(out) if out is not None else default_out(config)
-    prep = prepare(config, progress=progress)
+    prep = prepare(config, progress=progress, jobs=jobs, engine=engine)
     cells_dir = out / "cells"
     write_atomic(out / "config.json", json.dumps({k: v for k, v in prep.resolved.items() if k != "folds"},
                                                  indent=1, default=str))

@@ -70,14 +70,20 @@ def embed_images(backbone: Backbone, images: np.ndarray, views: int = 0) -> np.n
     return np.stack(out)
 
 
+def cache_path(dataset: Dataset, run_id: str, backbone: Backbone, views: int = 0) -> Path:
+    """Where one run's embeddings are cached: keyed by the run's content, the views and augmentation settings,
+    this module's code and (the folder) the backbone's fingerprint."""
+    content = dataset.manifest.set_index("run_id").loc[run_id, "content_key"]
+    key = store.key(content, views, AUGMENT_STRENGTH, list(AUGMENT_CROP), store.code_digest(__name__))
+    return dataset.cache_dir() / "embeddings" / backbone.fingerprint / f"{run_id}-{key}-views{views}.npy"
+
+
 def run_embeddings(dataset: Dataset, run_id: str, backbone: Backbone, views: int = 0) -> np.ndarray:
     """(1 + views, T, D) embeddings of one run's frames, through the cache."""
     from nistbench.atomic import write_atomic
     from nistbench.recording import read_run
 
-    content = dataset.manifest.set_index("run_id").loc[run_id, "content_key"]
-    key = store.key(content, views, AUGMENT_STRENGTH, list(AUGMENT_CROP), store.code_digest(__name__))
-    path = dataset.cache_dir() / "embeddings" / backbone.fingerprint / f"{run_id}-{key}-views{views}.npy"
+    path = cache_path(dataset, run_id, backbone, views)
     if path.exists():
         return np.load(path)
     run = read_run(dataset.path(run_id), streams=("image",))
@@ -93,10 +99,15 @@ def run_embeddings(dataset: Dataset, run_id: str, backbone: Backbone, views: int
 
 
 def with_embeddings(frames: pd.DataFrame, dataset: Dataset | str | Path, *, backbone: Backbone | str = "nist-simclr",
-                    views: int = 0, progress: bool = False) -> pd.DataFrame:
-    """The frames table with the image embedding columns of every frame (see the module docstring)."""
+                    views: int = 0, progress: bool = False, jobs: int = 1, engine=None) -> pd.DataFrame:
+    """The frames table with the image embedding columns of every frame (see the module docstring).
+
+    ``jobs`` > 1 or a Ray ``engine`` (``nistbench.executors``) embeds the runs not cached yet in parallel, one
+    run per task, when ``backbone`` is given by name or path (each worker loads it); one torch thread per worker
+    gives the same embeddings, bit for bit, as this process does (checked on both backbones)."""
     if not isinstance(dataset, Dataset):
         dataset = Dataset.open(dataset)
+    spec = None if isinstance(backbone, Backbone) else str(backbone)
     if not isinstance(backbone, Backbone):
         backbone = load_backbone(backbone)
     known = set(dataset.run_ids)
@@ -108,7 +119,16 @@ def with_embeddings(frames: pd.DataFrame, dataset: Dataset | str | Path, *, back
     blocks = np.zeros((1 + views, len(frames), backbone.dim), np.float32)
     run_of = frames["run_id"].astype(str).to_numpy()
     frame_of = frames["frame"].to_numpy(np.int64)
-    for run_id in track(runs, "image embeddings", total=len(runs), enabled=progress):
+    parallel = spec is not None and (jobs > 1 or getattr(engine, "kind", "local") == "ray")
+    if parallel:
+        from nistbench.executors import Task, run_tasks
+
+        todo = [r for r in runs if not cache_path(dataset, r, backbone, views).exists()]
+        tasks = [Task(r, _embed_run, (str(dataset.root), r, spec, views)) for r in todo]
+        work = run_tasks(tasks, jobs=jobs, initializer=_one_thread, engine=engine)
+        for _ in track(work, "image embeddings", total=len(tasks), enabled=progress):
+            pass
+    for run_id in track(runs, "image embeddings", total=len(runs), enabled=progress and not parallel):
         rows = np.flatnonzero(run_of == run_id)
         emb = run_embeddings(dataset, run_id, backbone, views)
         if frame_of[rows].max(initial=-1) >= emb.shape[1]:
@@ -121,3 +141,15 @@ def with_embeddings(frames: pd.DataFrame, dataset: Dataset | str | Path, *, back
     out = pd.concat([frames.reset_index(drop=True), pd.DataFrame(cols)], axis=1)
     out.attrs["backbone"] = backbone.fingerprint
     return out
+
+
+def _one_thread() -> None:
+    _torch().set_num_threads(1)
+
+
+def _embed_run(_shared, root: str, run_id: str, spec: str, views: int) -> str:
+    """Task: embed one run of the dataset at ``root`` into its cache file."""
+    dataset = Dataset.open(root)
+    backbone = load_backbone(spec)
+    run_embeddings(dataset, run_id, backbone, views)
+    return run_id
