@@ -103,11 +103,11 @@ def test_from_truth_check_agree_and_frames(sim, tmp_path, domain):
     seg.loc[0, "end_ns"] += 300_000_000
     write(other.path(runs[0]), RunLabels(runs[0], "bob", first.domain, seg))
     write(other.path(runs[1]), LabelSet(folder).read(runs[1]))
-    r = agreement(sim, LabelSet(folder), other, order=domain.state_names)
+    r = agreement(sim, LabelSet(folder), other, domain)
     assert r["runs"] == 2 and 0.95 < r["agreement"] < 1.0 and 0.9 < r["kappa"] < 1.0
     assert r["offset_max_s"] == pytest.approx(0.3) and r["unmatched"] == 0
     problems = check(sim, other.folder, domain)
-    assert problems == {runs[2]: ["not labelled"]}
+    assert problems == {other.path(runs[2]): ["not labelled (no such file)"]}
 
 
 def test_labels_cli(sim, tmp_path):
@@ -117,11 +117,16 @@ def test_labels_cli(sim, tmp_path):
     result = runner.invoke(app, ["labels", "check", str(sim.root), "--root", str(root)])
     assert result.exit_code == 0 and "no problems" in result.output
     bad = root / sim.name / "truth" / f"{sim.run_ids[0]}.yaml"
-    bad.write_text(bad.read_text().replace("ONSURFACE", "ONSURFAC"))
+    good = bad.read_text()
+    bad.write_text(good.replace("ONSURFACE", "ONSURFAC"))
     result = runner.invoke(app, ["labels", "check", str(sim.root), "--root", str(root)])
-    assert result.exit_code == 2 and "unknown state 'ONSURFAC'" in result.output
-    result = runner.invoke(app, ["labels", "agree", "truth", str(root / sim.name / "truth"), "--dataset",
-                                 str(sim.root), "--root", str(root)])
+    assert result.exit_code == 2 and f"error: {bad}: unknown state 'ONSURFAC'" in result.output
+    agree = ["labels", "agree", "truth", str(root / sim.name / "truth"), "--dataset", str(sim.root), "--root",
+             str(root)]
+    result = runner.invoke(app, agree)  # a set with problems is not scored
+    assert result.exit_code == 2 and f"error: {bad}: unknown state 'ONSURFAC'" in result.output, result.output
+    bad.write_text(good)
+    result = runner.invoke(app, agree)
     assert result.exit_code == 0 and "agreement 1.000" in result.output, result.output
 
 

@@ -6,7 +6,8 @@ import numpy as np
 from sklearn.metrics import cohen_kappa_score
 
 from nistbench.bench.metrics import frame_scores
-from nistbench.labels.labelset import LabelError, LabelSet
+from nistbench.domain import Domain
+from nistbench.labels.labelset import LabelError, LabelProblems, LabelSet, frame_times, validate
 
 
 def _boundaries(states: np.ndarray, t_ns: np.ndarray) -> list[tuple[int, str]]:
@@ -14,18 +15,37 @@ def _boundaries(states: np.ndarray, t_ns: np.ndarray) -> list[tuple[int, str]]:
     return [(int(t_ns[i]), str(states[i])) for i in change]
 
 
-def agreement(dataset, a: LabelSet, b: LabelSet, *, order=None) -> dict:
+def agreement(dataset, a: LabelSet, b: LabelSet, domain: Domain) -> dict:
     """Frame agreement, Cohen's kappa, per-state F1 of ``b`` against ``a`` over the runs both label, and the
     offsets of the boundaries: for each change of state in ``a``, the nearest change into the same state in
     ``b`` of the same run (b minus a, in seconds: the median of the signed offsets says whether ``b`` is early
-    or late; the others are of their absolute values); a change with none in ``b`` is unmatched."""
+    or late; the others are of their absolute values); a change with none in ``b`` is unmatched.
+
+    Both sets' files of those runs get the checks of ``labels check`` first (readable, contiguous segments
+    covering every frame, ``domain``'s states and transitions): any problem is a :class:`LabelProblems`, one
+    ``path: problem`` line each, and nothing is scored."""
+    a, b = LabelSet.open(a.folder), LabelSet.open(b.folder)
     runs = sorted(set(a.run_ids()) & set(b.run_ids()) & set(dataset.run_ids))
     if not runs:
         raise LabelError(f"{a.folder} and {b.folder} label no common run of {dataset.root}")
+    frames, labels, problems = {}, {}, []
+    sets = {a.folder: a, b.folder: b}  # one set given twice is checked once
+    for run_id in runs:
+        for folder, labelset in sets.items():
+            try:
+                labels[folder, run_id] = run = labelset.read(run_id)
+            except LabelError as exc:
+                problems.append(str(exc))  # "path: problem"
+                continue
+            if run_id not in frames:
+                frames[run_id] = frame_times(dataset, run_id)
+            problems += [f"{labelset.path(run_id)}: {p}" for p in validate(run, domain, frame_t=frames[run_id])]
+    if problems:
+        raise LabelProblems(problems)
     ya, yb, offsets, unmatched = [], [], [], 0
     for run_id in runs:
-        t = dataset.read(run_id, streams=("image",)).images["t_ns"].to_numpy(np.int64)
-        sa, sb = a.read(run_id).states_at(t), b.read(run_id).states_at(t)
+        t = frames[run_id]
+        sa, sb = labels[a.folder, run_id].states_at(t), labels[b.folder, run_id].states_at(t)
         ya.append(sa)
         yb.append(sb)
         ends_b = _boundaries(sb, t)
@@ -36,8 +56,7 @@ def agreement(dataset, a: LabelSet, b: LabelSet, *, order=None) -> dict:
             else:
                 unmatched += 1
     ya, yb = np.concatenate(ya).astype(object), np.concatenate(yb).astype(object)
-    ya, yb = np.where(ya == None, "(none)", ya), np.where(yb == None, "(none)", yb)  # noqa: E711
-    scores = frame_scores(ya, yb, order=order)
+    scores = frame_scores(ya, yb, order=domain.state_names)
     signed = np.array(offsets) if offsets else np.array([np.nan])
     off = np.abs(signed)
     return {"runs": len(runs), "frames": len(ya), "agreement": scores["accuracy"],

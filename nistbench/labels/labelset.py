@@ -13,11 +13,14 @@ Each file holds a header and one segment per line, so a change of one boundary i
 
 Segments are in time order and contiguous: each starts where the previous one ends (no gaps, no overlaps).
 They cover the run's camera frames from the first to the last. Files are written through a temp file and a
-rename; a file that would be replaced is kept as ``<run_id>.yaml.bak``.
+rename; a file that would be replaced is kept as ``<run_id>.yaml.bak``. Files are UTF-8 (a byte-order mark and
+CRLF line ends are accepted); every way a file can be bad is a :class:`LabelError` naming it, in one line.
 """
 
 from __future__ import annotations
 
+import reprlib
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,10 +34,46 @@ from nistbench.errors import NistbenchError
 
 FORMAT = "nistbench-labels/1"
 SUFFIX = ".yaml"
+MAX_NS = 2**63 - 1  # segment times are int64 log times, from 0 (MCAP log times are unsigned)
+
+# Values quoted in error lines: short whatever the file holds (a YAML alias can nest a list millions deep)
+_quote = reprlib.Repr()
+_quote.maxlevel, _quote.maxlist, _quote.maxstring, _quote.maxlong, _quote.maxother = 2, 4, 60, 40, 60
 
 
 class LabelError(NistbenchError):
     """A label file or set is invalid (format, segments, states), or would overwrite labels."""
+
+
+class LabelProblems(LabelError):
+    """Label files with problems, found before anything used them: ``lines`` holds one ``path: problem`` each;
+    the message is the first line and how many more there are."""
+
+    def __init__(self, lines: list[str]) -> None:
+        self.lines = list(lines)
+        more = f" (and {len(lines) - 1} more problem(s))" if len(lines) > 1 else ""
+        super().__init__(f"{lines[0]}{more}")
+
+
+class _Loader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses a key given twice in one mapping (SafeLoader keeps the last one silently,
+    so a second ``segments:`` would drop the first one's labels)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *base` merges keys; overriding them is allowed
+                continue
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                duplicate = key in seen
+            except TypeError:  # an unhashable key: the base class refuses it with its own message
+                break
+            if duplicate:
+                raise yaml.constructor.ConstructorError(None, None, f"key {_quote.repr(key)} is given twice",
+                                                        key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 @dataclass(frozen=True)
@@ -86,12 +125,12 @@ def validate(labels: RunLabels, domain: Domain | None = None, *, frame_t: np.nda
                             f"({at(frame_t[0])}-{at(frame_t[-1])})")
     if domain is not None:
         if labels.domain != (domain.name, domain.version):
-            problems.append(f"{where}labelled for domain {labels.domain[0]!r} v{labels.domain[1]}, not "
+            problems.append(f"{where}labelled for domain {_quote.repr(labels.domain[0])} v{labels.domain[1]}, not "
                             f"{domain.name!r} v{domain.version}")
         known = set(domain.state_names)
         for i, s in enumerate(seg["state"]):
             if s not in known:
-                problems.append(f"{where}unknown state {s!r} at {at(starts[i])}")
+                problems.append(f"{where}unknown state {_quote.repr(s)} at {at(starts[i])}")
         states = seg["state"].tolist()
         for i in range(1, len(states)):
             a, b = states[i - 1], states[i]
@@ -107,44 +146,76 @@ def to_text(labels: RunLabels) -> str:
     return head + "segments:  # [start_ns, end_ns, state]\n" + "\n".join(lines) + "\n"
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
 def parse(text: str, *, path: str | Path = "<labels>") -> RunLabels:
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" at line {mark.line + 1}" if mark is not None else ""
-        raise LabelError(f"not valid YAML{line}", path=path) from None
+        problem = getattr(exc, "problem", None)
+        raise LabelError(f"not valid YAML{line}" + (f" ({problem})" if problem else ""), path=path) from None
+    except (ValueError, TypeError, AttributeError, OverflowError) as exc:
+        # SafeLoader's constructors raise these on a tagged or implicit value they cannot build (`!!int x`,
+        # `!!timestamp x`, a date with month 13)
+        raise LabelError(f"not valid YAML (a value cannot be read: {exc})", path=path) from None
+    except RecursionError:
+        raise LabelError("not valid YAML (nested too deeply)", path=path) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise LabelError(f"not a label file (format must be {FORMAT!r})", path=path)
-    unknown = sorted(set(data) - {"format", "run_id", "annotator", "domain", "segments"})
+    unknown = sorted(str(k) for k in set(data) - {"format", "run_id", "annotator", "domain", "segments"})
     if unknown:
         raise LabelError(f"unknown key(s) {', '.join(unknown)}", path=path)
     domain = data.get("domain") or {}
     if not isinstance(domain, dict) or not isinstance(domain.get("name"), str) \
-            or not isinstance(domain.get("version"), int):
+            or not _is_int(domain.get("version")):
         raise LabelError("domain must be {name: ..., version: N}", path=path)
     rows = data.get("segments")
     if not isinstance(rows, list) or not rows:
         raise LabelError("segments must be a non-empty list of [start_ns, end_ns, state]", path=path)
     for i, row in enumerate(rows):
-        if not (isinstance(row, list) and len(row) == 3 and all(isinstance(v, int) and not isinstance(v, bool)
-                                                                 for v in row[:2]) and isinstance(row[2], str)):
-            raise LabelError(f"segment {i} must be [start_ns, end_ns, state], got {row!r}", path=path)
+        if not (isinstance(row, list) and len(row) == 3 and all(_is_int(v) for v in row[:2])
+                and isinstance(row[2], str)):
+            raise LabelError(f"segment {i} must be [start_ns, end_ns, state], got {_quote.repr(row)}", path=path)
+        for name, v in zip(("start_ns", "end_ns"), row[:2]):
+            if not 0 <= v <= MAX_NS:
+                raise LabelError(f"segment {i}: {name} {_quote.repr(v)} is not a log time (0 to 2^63-1 ns)",
+                                 path=path)
+    for key in ("run_id", "annotator"):
+        if not isinstance(data.get(key, ""), str):
+            raise LabelError(f"{key} must be text (quoted if it looks like a number), got "
+                             f"{_quote.repr(data[key])}", path=path)
     segments = pd.DataFrame(rows, columns=["start_ns", "end_ns", "state"]).astype(
         {"start_ns": np.int64, "end_ns": np.int64})
-    return RunLabels(run_id=str(data.get("run_id", "")), annotator=str(data.get("annotator", "")),
+    return RunLabels(run_id=data.get("run_id", ""), annotator=data.get("annotator", ""),
                      domain=(domain["name"], domain["version"]), segments=segments)
 
 
 def read(path: str | Path) -> RunLabels:
     path = Path(path)
     try:
-        text = path.read_text()
+        mode = path.stat().st_mode
+        if stat.S_ISDIR(mode):
+            raise LabelError("is a folder, not a label file", path=path)
+        if not stat.S_ISREG(mode):  # a FIFO would block the read, a device never end it
+            raise LabelError("is not a regular file", path=path)
+        data = path.read_bytes()
     except FileNotFoundError:
         raise LabelError("label file not found", path=path) from None
+    except OSError as exc:
+        raise LabelError(f"cannot be read ({exc.strerror or exc})", path=path) from None
+    try:
+        text = data.decode("utf-8-sig")  # a byte-order mark (some Windows editors write one) is dropped
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise LabelError(f"not UTF-8 text (byte 0x{data[exc.start]:02x} at line {line}); save it as UTF-8",
+                         path=path) from None
     labels = parse(text, path=path)
     if labels.run_id != path.name[: -len(SUFFIX)]:
-        raise LabelError(f"run_id {labels.run_id!r} does not match the file name", path=path)
+        raise LabelError(f"run_id {_quote.repr(labels.run_id)} does not match the file name", path=path)
     return labels
 
 
@@ -165,6 +236,14 @@ class LabelSet:
 
     def __init__(self, folder: str | Path) -> None:
         self.folder = Path(folder)
+
+    @classmethod
+    def open(cls, folder: str | Path) -> LabelSet:
+        """The label set in ``folder``, which must exist (a LabelError naming it if not)."""
+        labelset = cls(folder)
+        if not labelset.folder.is_dir():
+            raise LabelError("no label set here (not a folder)", path=labelset.folder)
+        return labelset
 
     @property
     def annotator(self) -> str:
@@ -216,25 +295,29 @@ def from_truth(dataset, folder: str | Path, *, overwrite: bool = False, progress
     return written
 
 
-def check(dataset, folder: str | Path, domain: Domain) -> dict[str, list[str]]:
-    """run id -> problems (missing file, unreadable file, segment problems) for every run of the dataset and
-    every file of the set; runs without problems are left out."""
-    labelset = LabelSet(folder)
-    problems: dict[str, list[str]] = {}
+def frame_times(dataset, run_id: str) -> np.ndarray:
+    """The camera frame times of a run: what its labels must cover."""
+    return dataset.read(run_id, streams=("image",)).images["t_ns"].to_numpy(np.int64)
+
+
+def check(dataset, folder: str | Path, domain: Domain) -> dict[Path, list[str]]:
+    """label file -> problems (missing file, unreadable file, segment problems) for every run of the dataset and
+    every file of the set; files without problems are left out. Reads only."""
+    labelset = LabelSet.open(folder)
+    problems: dict[Path, list[str]] = {}
     labelled = set(labelset.run_ids())
     for run_id in dataset.run_ids:
         if run_id not in labelled:
-            problems[run_id] = ["not labelled"]
+            problems[labelset.path(run_id)] = ["not labelled (no such file)"]
             continue
         try:
             labels = labelset.read(run_id)
         except LabelError as exc:
-            problems[run_id] = [exc.message]
+            problems[labelset.path(run_id)] = [exc.message]
             continue
-        frame_t = dataset.read(run_id, streams=("image",)).images["t_ns"].to_numpy(np.int64)
-        found = validate(labels, domain, frame_t=frame_t)
+        found = validate(labels, domain, frame_t=frame_times(dataset, run_id))
         if found:
-            problems[run_id] = found
+            problems[labelset.path(run_id)] = found
     for run_id in sorted(labelled - set(dataset.run_ids)):
-        problems[run_id] = ["labels a run the dataset does not have"]
+        problems[labelset.path(run_id)] = ["labels a run the dataset does not have"]
     return problems
