@@ -4,7 +4,7 @@ against the same trial driven by the oracle (the ground truth: no estimator) in 
     python benchmarks/closed_loop_cost.py --models benchmarks/results/nist-sim-v1/online/models --task usb
     python benchmarks/closed_loop_cost.py --models OUT/models --task usb --quick     # 64 px, shorter
 
-The models are those `nistbench online` saved (OUT/models/<task>/<method>.pkl). Each variant runs the same seeds
+The models are those `nistbench online` saved (OUT/models/<task>/<method>.nbm). Each variant runs the same seeds
 (paired), rendering and recording included; the variants are interleaved per seed and each is timed from the
 start of the trial to its file being closed. Besides the ratio the script prints each method's estimator
 step time (the tracker alone, per camera frame), measured inside the loop.
@@ -38,7 +38,7 @@ def main() -> None:
     if args.quick:
         definition = quick(definition)
     limit = 20.0 if args.quick else 60.0
-    models = {p.stem: Estimator.load(p) for p in sorted((args.models / args.task).glob("*.pkl"))}
+    models = {p.stem: Estimator.load(p) for p in sorted((args.models / args.task).glob("*.nbm"))}
     if not models:
         raise SystemExit(f"no models under {args.models / args.task}")
 

@@ -373,7 +373,7 @@ def fit(
     labels: Annotated[str, typer.Option(help="Label set: an annotator name under labels/<dataset>/, or a folder.")]
     = "truth",
     out_path: Annotated[Optional[Path], typer.Option("--out", help="Saved estimator (default: "
-                                                               "models/<dataset>/<method>.pkl).")] = None,
+                                                               "models/<dataset>/<method>.nbm).")] = None,
     backbone: Annotated[str, typer.Option(help="Image backbone: 'nist-simclr' or a checkpoint file.")]
     = "nist-simclr",
     val_fraction: Annotated[float, typer.Option(min=0.05, max=0.95, help="Share of runs for validation.")] = 0.25,
@@ -382,14 +382,14 @@ def fit(
 ) -> None:
     """Fit one method on a labelled dataset (runs split into training and validation) and save it."""
     from nistbench.dataset import Dataset
-    from nistbench.estimation.base import resolve_method
+    from nistbench.estimation.base import MODEL_SUFFIX, resolve_method
     from nistbench.estimation.fitting import fit_method
 
     ds = Dataset.open(dataset)
     name = resolve_method(method)
     r = fit_method(ds, name, labels=labels, backbone=backbone, val_fraction=val_fraction, seed=seed,
                    progress=True, annotator_root=root)
-    path = r.estimator.save(out_path or Path("models") / ds.name / f"{name}.pkl")
+    path = r.estimator.save(out_path or Path("models") / ds.name / f"{name}{MODEL_SUFFIX}")
     out.print(f"{name} fitted on {len(r.train_runs)} runs in {r.seconds:.1f} s; on the {len(r.val_runs)} "
               f"validation runs: accuracy {r.scores['accuracy']:.3f}, mean F1 {r.scores['mean_f1']:.3f} "
               f"(optimistic: they took part in fitting; `nistbench eval` scores held-out runs)")
@@ -572,8 +572,8 @@ def label_(
     annotator: Annotated[str, typer.Option(help="Your label set: labels/<dataset>/<annotator>/.")] = "default",
     prelabel: Annotated[Optional[str], typer.Option(help="Start from 'truth' (simulated runs), 'recorded' (the "
                                                          "belief a closed-loop run recorded: nistbench online) or "
-                                                         "a saved estimator's predictions (MODEL_PATH from "
-                                                         "nistbench fit).")]
+                                                         "a saved estimator's predictions (a .nbm file "
+                                                         "from nistbench fit).")]
     = None,
     connect: Annotated[Optional[str], typer.Option(help="A running viewer's URL (rerun+http://127.0.0.1:9876/proxy)"
                                                         "; default: spawn one on 127.0.0.1.")] = None,

@@ -7,9 +7,10 @@ checks need ``fit(X, y)`` on arrays, these estimators fit frames tables)."""
 from __future__ import annotations
 
 import inspect
+import json
 import logging
 import math
-import pickle
+import zipfile
 
 import numpy as np
 import pytest
@@ -121,19 +122,25 @@ def test_fit_returns_self_keeps_the_parameters_and_is_deterministic(method, esti
 
 def test_load_refuses_a_newer_format_and_warns_on_another_version(tmp_path, caplog):
     from nistbench import __version__
-    from nistbench.estimation.base import _MAGIC, SAVE_FORMAT, Estimator
+    from nistbench.estimation.base import SAVE_FORMAT, Estimator
+    from nistbench.estimation.persist import DOCUMENT, MAGIC
 
     est = create("Manual").fit()
-    path = est.save(tmp_path / "m.pkl")
+    path = est.save(tmp_path / "m.nbm")
     with caplog.at_level(logging.WARNING, logger="nistbench"):
         assert isinstance(Estimator.load(path), REGISTRY["Manual"])
     assert not caplog.records
-    data = pickle.loads(path.read_bytes())
-    (tmp_path / "new.pkl").write_bytes(pickle.dumps({**data, "format": SAVE_FORMAT + 1, "version": "99.0"}))
+    with zipfile.ZipFile(path) as zf:
+        data = json.loads(zf.read(DOCUMENT))
+
+    def with_document(name: str, doc: dict):
+        with zipfile.ZipFile(tmp_path / name, "w") as zf:
+            zf.writestr(DOCUMENT, json.dumps(doc))
+        return tmp_path / name
+
     with pytest.raises(EstimatorError, match=rf"saved in format {SAVE_FORMAT + 1} by nistbench 99.0; this "
                                              rf"nistbench \({__version__}\) reads format {SAVE_FORMAT} at most"):
-        Estimator.load(tmp_path / "new.pkl")
-    (tmp_path / "old.pkl").write_bytes(pickle.dumps({**data, "version": "0.0.1"}))
+        Estimator.load(with_document("new.nbm", {**data, "format": SAVE_FORMAT + 1, "nistbench": "99.0"}))
     with caplog.at_level(logging.WARNING, logger="nistbench"):
-        Estimator.load(tmp_path / "old.pkl")
-    assert "saved by nistbench 0.0.1" in caplog.text and data["magic"] == _MAGIC
+        Estimator.load(with_document("old.nbm", {**data, "nistbench": "0.0.1"}))
+    assert "saved by nistbench 0.0.1" in caplog.text and data["magic"] == MAGIC and data["format"] == SAVE_FORMAT

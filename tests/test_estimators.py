@@ -53,7 +53,7 @@ def test_method_fits_predicts_normalized_beliefs_and_online_equals_offline(estim
     np.testing.assert_allclose(online, offline, atol=1e-9)
     tracker.reset()
     np.testing.assert_allclose(tracker.step(run.sort_values("frame").iloc[0].to_dict()), offline[0], atol=1e-9)
-    loaded = Estimator.load(est.save(tmp_path / f"{method}.pkl"))
+    loaded = Estimator.load(est.save(tmp_path / f"{method}.nbm"))
     np.testing.assert_array_equal(loaded.predict_proba(run), offline)
 
 
@@ -160,7 +160,7 @@ def test_fit_command_saves_an_estimator_that_loads_and_refuses_unlabelled_runs(e
     root = tmp_path / "labels"
     made = runner.invoke(app, ["labels", "from-truth", str(ds.root), "--root", str(root)])
     assert made.exit_code == 0, made.output
-    out = tmp_path / "pred.pkl"
+    out = tmp_path / "pred.nbm"
     r = runner.invoke(app, ["fit", str(ds.root), "--method", "pred", "--root", str(root), "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert "Pred fitted on 9 runs" in r.output and "3 validation runs" in r.output

@@ -71,7 +71,7 @@ def test_prelabels_from_truth_and_a_model_and_the_uncertainty_jump(estimation_sp
     from nistbench.estimation.base import create
 
     ds, train, val, _ = estimation_split
-    model = create("Pred-MF", target="truth_state").fit(train, val).save(tmp_path / "pred.pkl")
+    model = create("Pred-MF", target="truth_state").fit(train, val).save(tmp_path / "pred.nbm")
     said = []
     labeler = Labeler(ds, LabelSet(tmp_path / "bob"), domain, viewer, run_ids=ds.run_ids, prelabel=str(model),
                       say=said.append)

@@ -39,7 +39,7 @@ def test_online_equals_offline_and_save_load_round_trips(table, tmp_path):
     tracker = m.online()
     online = np.array([tracker.step(row) for row in run.to_dict("records")])
     np.testing.assert_array_equal(online, offline)
-    loaded = Estimator.load(m.save(tmp_path / "manual.pkl"))
+    loaded = Estimator.load(m.save(tmp_path / "manual.nbm"))
     np.testing.assert_array_equal(loaded.predict_proba(run), offline)
 
 
@@ -55,9 +55,9 @@ def test_bad_input_is_refused_or_handled(table, tmp_path):
     one.loc[:, "fz_n_mean"] = np.nan  # a NaN feature never gives a NaN belief
     b = m.predict_proba(one)
     assert b.shape == (1, 7) and not np.isnan(b).any()
-    (tmp_path / "junk.pkl").write_bytes(b"not a pickle")
+    (tmp_path / "junk.nbm").write_bytes(b"not a pickle")
     with pytest.raises(EstimatorError, match="not a saved nistbench estimator"):
-        Estimator.load(tmp_path / "junk.pkl")
+        Estimator.load(tmp_path / "junk.nbm")
     with pytest.raises(EstimatorError, match="no 'label' column"):
         m._targets(table.drop(columns=[c for c in ("label",) if c in table]), m._domain())
 

@@ -168,7 +168,7 @@ def test_replaying_a_recorded_trial_reproduces_its_beliefs(experiment):
     ds = Dataset.open(out)
     for r in result.trials[~result.trials["method"].isin(["Manual"])].itertuples():
         run = ds.read(r.run_id)
-        model = Estimator.load(out / "models" / r.task / f"{r.method}.pkl")
+        model = Estimator.load(out / "models" / r.task / f"{r.method}.nbm")
         replay = model.predict_proba(with_embeddings(run_frames(run), ds))
         recorded = run.belief[list(model.states_)].to_numpy()
         resets = run.decisions.query("target == 'Prepare' and source != ''")["t_ns"]

@@ -44,7 +44,7 @@ def test_online_plans_a_model_per_task_and_learned_method_and_paired_trials(tmp_
     config = OnlineConfig(dataset="d", tasks=("dsub", "usb"), trials=2, methods=("Pred", "Manual"))
     p = online_plan.plan_units(config, tmp_path, sim={"image_px": 64}, runs={"r0": "c0"}, labels="L")
     assert [(m["task"], m["method"]) for m in p.models] == [("dsub", "Pred"), ("usb", "Pred")]
-    assert p.models[0]["path"] == str(tmp_path / "models" / "dsub" / "Pred.pkl")
+    assert p.models[0]["path"] == str(tmp_path / "models" / "dsub" / "Pred.nbm")
     assert [t["run_id"] for t in p.trials] == ["dsub-pred-00", "dsub-pred-01", "dsub-manual-00", "dsub-manual-01",
                                                "usb-pred-00", "usb-pred-01", "usb-manual-00", "usb-manual-01"]
     seeds = {(t["task"], t["method"], t["k"]): t["seed"] for t in p.trials}

@@ -8,8 +8,10 @@
 * ``online()`` gives a tracker whose ``step(frame)`` (one row of the frames table) returns the belief at that
   frame from it and the earlier ones only. Fed the same frames, it gives exactly the offline beliefs.
 * ``fine_tune(train_frames, val_frames)`` gives a copy adapted to new frames (Pred, State, Filter).
-* ``save(path)`` / ``load(path)`` round-trip a fitted estimator; ``load`` refuses a file of a newer format and
-  warns on one saved by another nistbench version.
+* ``save(path)`` / ``load(path)`` round-trip a fitted estimator, saved as data (``nistbench.estimation.persist``: a
+  JSON document and numpy arrays, conventionally ``<name>.nbm``; loading never runs code from the file, and an old
+  pickled estimator is refused with how to refit it); ``load`` refuses a file of a newer format and warns on one
+  saved by another nistbench version.
 * The scikit-learn contract: every estimator is a ``sklearn.base.BaseEstimator``, so ``get_params`` /
   ``set_params`` read the constructor's signature and ``sklearn.base.clone`` gives an unfitted copy. Each class
   states its parameters' allowed values in ``PARAMETERS`` (merged along the class hierarchy), checked at the
@@ -21,9 +23,7 @@ Methods register under their paper name with ``@register``; ``create(name, **par
 
 from __future__ import annotations
 
-import logging
 import math
-import pickle
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
@@ -35,15 +35,13 @@ import pandas as pd
 import sklearn.exceptions
 from sklearn.base import BaseEstimator
 
-from nistbench import __version__
 from nistbench.atomic import write_atomic
 from nistbench.domain import Domain, load_domain
 from nistbench.errors import NistbenchError
 
 REGISTRY: dict[str, type[Estimator]] = {}
-_MAGIC = "nistbench-estimator/1"
-SAVE_FORMAT = 1  # the layout of a saved estimator's file
-log = logging.getLogger(__name__)
+SAVE_FORMAT = 2  # the layout of a saved estimator's file (1: a pickle, no longer read; 2: nistbench.estimation.persist)
+MODEL_SUFFIX = ".nbm"  # the file name ending of a saved estimator
 
 
 class EstimatorError(NistbenchError):
@@ -262,30 +260,18 @@ class Estimator(BaseEstimator):
         return names[np.argmax(self.predict_proba(run_frames), axis=1)]
 
     def save(self, path: str | Path) -> Path:
-        return write_atomic(path, pickle.dumps({"magic": _MAGIC, "format": SAVE_FORMAT, "version": __version__,
-                                                "method": self.name, "estimator": self}))
+        """Write this estimator to ``path`` as data (``nistbench.estimation.persist``; ``MODEL_SUFFIX`` names it)."""
+        from nistbench.estimation.persist import dumps
+
+        return write_atomic(path, dumps(self))
 
     @staticmethod
     def load(path: str | Path) -> Estimator:
-        """Load a saved estimator. The file is a pickle: load only files you trust."""
-        path = Path(path)
-        try:
-            with open(path, "rb") as f:
-                data = pickle.load(f)
-        except FileNotFoundError:
-            raise EstimatorError("saved estimator not found", path=path) from None
-        except (pickle.UnpicklingError, EOFError, AttributeError, ModuleNotFoundError) as exc:
-            raise EstimatorError(f"not a saved nistbench estimator ({type(exc).__name__})", path=path) from None
-        if not isinstance(data, dict) or data.get("magic") != _MAGIC:
-            raise EstimatorError("not a saved nistbench estimator", path=path)
-        fmt = data.get("format", 1)
-        if not isinstance(fmt, int) or fmt > SAVE_FORMAT:
-            raise EstimatorError(f"saved in format {fmt!r} by nistbench {data.get('version')}; this nistbench "
-                                 f"({__version__}) reads format {SAVE_FORMAT} at most: upgrade it", path=path)
-        if data.get("version") != __version__:
-            log.warning("%s: saved by nistbench %s, loaded by %s: refit it if its estimates look wrong", path,
-                        data.get("version"), __version__)
-        return data["estimator"]
+        """Load a saved estimator. Its file is data only (JSON and numpy arrays), rebuilt by this package's code:
+        nothing in it is run, and an old pickled estimator is refused."""
+        from nistbench.estimation import persist
+
+        return persist.load(Path(path))
 
 
 def smoothed_one_hot(index: int, n: int, epsilon: float) -> np.ndarray:

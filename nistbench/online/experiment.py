@@ -9,7 +9,8 @@ one of the paper's) drives the machine with the ground truth, the bound of what 
 
 Everything is written under ``OUT``:
 
-* ``models/<task>/<method>.pkl`` (+ ``.json``: the training and fine-tuning runs, validation scores, seconds);
+* ``models/<task>/<method>.nbm`` (the saved estimator: data, never a pickle; + ``.json``: the training and
+  fine-tuning runs, validation scores, seconds);
 * ``runs/<run_id>.mcap``: every trial as a format-v1 run with ``/estimator/belief`` and
   ``/controller/decision`` (``OUT`` is a dataset: ``nistbench label OUT --prelabel recorded`` opens a trial);
 * ``trials/<run_id>.json``: each trial's result and decisions (with the ground truth at each), keyed, so a

@@ -59,6 +59,8 @@ def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[s
                labels: str | None) -> Plan:
     """The models (one per task and learned method) and trials (``config.trials`` per task and method) of
     ``config``; ``runs``: the training dataset's run id -> content key, ``labels``: the label set's digest."""
+    from nistbench.estimation.base import MODEL_SUFFIX
+
     out = Path(out)
     base_key = store.key(FORMAT, sim, config.time_limit_s, config.confirm_frames, trial_code())
     models, trials = [], []
@@ -67,7 +69,7 @@ def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[s
             key = store.key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views,
                             config.val_fraction, config.params.get(method, {}), task, method)
             models.append({"task": task, "method": method, "key": key,
-                           "path": str(out / "models" / task / f"{method}.pkl")})
+                           "path": str(out / "models" / task / f"{method}{MODEL_SUFFIX}")})
     model_key = {(m["task"], m["method"]): m for m in models}
     for task in config.tasks:
         for method in config.methods:
