@@ -213,6 +213,15 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
     parts that do not depend on the seed or the method (features, the predicate classifiers Pred and its
     ablations share) are computed once per fold (memoized by content in ``nistbench.estimation``); the unit
     of results and of resuming is the cell."""
+    from nistbench.lock import folder_lock
+
+    out = Path(out) if out is not None else default_out(config)
+    with folder_lock(out):  # one command per results folder (efficiency and regression included)
+        return _evaluate(config, out=out, jobs=jobs, rerun=rerun, progress=progress, log=log, engine=engine)
+
+
+def _evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
+             progress: bool = False, log=None, engine: Engine | None = None) -> Path:
     from nistbench.bench.report import write_report
     from nistbench.progress import track
 

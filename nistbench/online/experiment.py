@@ -219,6 +219,14 @@ class OnlineResult:
 def run_online(config: OnlineConfig, out: str | Path, *, jobs: int = 1, rerun: bool = False,
                progress: bool = False, engine: Engine | None = None) -> OnlineResult:
     """Train the models, run every trial (``jobs`` processes), write the tables and plots; resumable."""
+    from nistbench.lock import folder_lock
+
+    with folder_lock(out):  # one command per results folder
+        return _run_online(config, out, jobs=jobs, rerun=rerun, progress=progress, engine=engine)
+
+
+def _run_online(config: OnlineConfig, out: str | Path, *, jobs: int = 1, rerun: bool = False,
+               progress: bool = False, engine: Engine | None = None) -> OnlineResult:
     from nistbench.online import report
     from nistbench.sim import gl
 
