@@ -220,12 +220,11 @@ def evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1
         return _evaluate(config, out=out, jobs=jobs, rerun=rerun, progress=progress, log=log, engine=engine)
 
 
-def _evaluate(config: EvalConfig, *, out: str | Path | None = None, jobs: int = 1, rerun: bool = False,
-             progress: bool = False, log=None, engine: Engine | None = None) -> Path:
+def _evaluate(config: EvalConfig, *, out: Path, jobs: int, rerun: bool, progress: bool, log,
+              engine: Engine | None) -> Path:
     from nistbench.bench.report import write_report
     from nistbench.progress import track
 
-    out = Path(out) if out is not None else default_out(config)
     prep = prepare(config, progress=progress, jobs=jobs, engine=engine)
     cells_dir = out / "cells"
     write_atomic(out / "config.json", json.dumps({k: v for k, v in prep.resolved.items() if k != "folds"},
