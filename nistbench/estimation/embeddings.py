@@ -70,20 +70,23 @@ def embed_images(backbone: Backbone, images: np.ndarray, views: int = 0) -> np.n
     return np.stack(out)
 
 
-def cache_path(dataset: Dataset, run_id: str, backbone: Backbone, views: int = 0) -> Path:
+def cache_path(dataset: Dataset, run_id: str, backbone: Backbone, views: int = 0, *, code: str | None = None) -> Path:
     """Where one run's embeddings are cached: keyed by the run's content, the views and augmentation settings,
-    this module's code and (the folder) the backbone's fingerprint."""
+    this module's code (``code``: its ``store.code_digest``, computed here when not given) and (the folder) the
+    backbone's fingerprint."""
+    code = code or store.code_digest(__name__)
     content = dataset.manifest.set_index("run_id").loc[run_id, "content_key"]
-    key = store.key(content, views, AUGMENT_STRENGTH, list(AUGMENT_CROP), store.code_digest(__name__))
+    key = store.key(content, views, AUGMENT_STRENGTH, list(AUGMENT_CROP), code)
     return dataset.cache_dir() / "embeddings" / backbone.fingerprint / f"{run_id}-{key}-views{views}.npy"
 
 
-def run_embeddings(dataset: Dataset, run_id: str, backbone: Backbone, views: int = 0) -> np.ndarray:
+def run_embeddings(dataset: Dataset, run_id: str, backbone: Backbone, views: int = 0, *,
+                   code: str | None = None) -> np.ndarray:
     """(1 + views, T, D) embeddings of one run's frames, through the cache."""
     from nistbench.atomic import write_atomic
     from nistbench.recording import read_run
 
-    path = cache_path(dataset, run_id, backbone, views)
+    path = cache_path(dataset, run_id, backbone, views, code=code)
     if path.exists():
         return np.load(path)
     run = read_run(dataset.path(run_id), streams=("image",))
@@ -119,18 +122,19 @@ def with_embeddings(frames: pd.DataFrame, dataset: Dataset | str | Path, *, back
     blocks = np.zeros((1 + views, len(frames), backbone.dim), np.float32)
     run_of = frames["run_id"].astype(str).to_numpy()
     frame_of = frames["frame"].to_numpy(np.int64)
+    code = store.code_digest(__name__)  # once for every run's cache path
     parallel = spec is not None and (jobs > 1 or getattr(engine, "kind", "local") == "ray")
     if parallel:
         from nistbench.executors import Task, run_tasks
 
-        todo = [r for r in runs if not cache_path(dataset, r, backbone, views).exists()]
+        todo = [r for r in runs if not cache_path(dataset, r, backbone, views, code=code).exists()]
         tasks = [Task(r, _embed_run, (str(dataset.root), r, spec, views)) for r in todo]
         work = run_tasks(tasks, jobs=jobs, initializer=_one_thread, engine=engine)
         for _ in track(work, "image embeddings", total=len(tasks), enabled=progress):
             pass
     for run_id in track(runs, "image embeddings", total=len(runs), enabled=progress and not parallel):
         rows = np.flatnonzero(run_of == run_id)
-        emb = run_embeddings(dataset, run_id, backbone, views)
+        emb = run_embeddings(dataset, run_id, backbone, views, code=code)
         if frame_of[rows].max(initial=-1) >= emb.shape[1]:
             raise EstimatorError(f"run {run_id} has {emb.shape[1]} images but the frames table asks for frame "
                                  f"{int(frame_of[rows].max())}; rebuild the frames table")
