@@ -1,11 +1,12 @@
 # nist-sim-v2-preview: nist-sim-v1's tasks and policy with what nist-sim-v2 has so far: the sensor models (the
-# F/T sensor, the arm's pose, the camera: nistbench/sim/sensors.py) and the board's tilt, the hole's yaw and the
-# part's pose in the gripper, unknown to the policy (SceneConfig in nistbench/sim/config.py), each parameter
-# from the real-world references in docs/simulator-v2-references.md, and seeds of its own. Not published.
+# F/T sensor, the arm's pose, the camera: nistbench/sim/sensors.py), the board's tilt, the hole's yaw and the
+# part's pose in the gripper, unknown to the policy (SceneConfig in nistbench/sim/config.py), and the compliant
+# grasp that slips (GraspConfig), each parameter from the real-world references in
+# docs/simulator-v2-references.md, and seeds of its own. Not published.
 #   nistbench record --definition benchmarks/datasets/nist-sim-v2-preview.yaml --out data/nist-sim-v2-preview --jobs 2
 name: nist-sim-v2-preview
 description: nist-sim-v1's tasks and policy with nist-sim-v2's sensor models (F/T,
-  arm pose, camera) and scene and grasp poses.
+  arm pose, camera), scene and grasp poses and compliant grasp.
 tasks:
 - round-12mm
 - round-16mm
@@ -187,3 +188,16 @@ sim:
     hole_yaw_rad: 0.05235987755982989
     grasp_offset_m: 0.001
     grasp_tilt_rad: 0.017453292519943295
+  grasp:
+    grip_force_n:
+    - 20.0
+    - 130.0
+    pad_friction:
+    - 0.3
+    - 0.6
+    pad_radius_m: 0.005
+    pad_depth_m: 0.01
+    k_rot_nm_per_rad:
+    - 2.0
+    - 20.0
+    zeta: 0.5

@@ -60,6 +60,76 @@ class SceneConfig:
                 raise SimError(f"sim.scene.{name} must be within [0, {high:.6g}], got {value!r}")
 
 
+def _check_range(section: str, name: str, value, low: float, high: float) -> None:
+    """A (low, high) pair inside [low, high] of the physics, low <= high; one line naming the key otherwise."""
+    ok = (isinstance(value, tuple) and len(value) == 2
+          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+          and low <= value[0] <= value[1] <= high)
+    if not ok:
+        raise SimError(f"sim.{section}.{name} must be a pair low <= high within [{low:.6g}, {high:.6g}], "
+                       f"got {value!r}")
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """nist-sim-v2's compliant grasp (docs/simulator-v2-references.md, section 3 and estimate 9). The Hand-E's
+    fingers close along the wrist's x axis at ``pad_depth_m`` below the part's top; between them and the part:
+
+    * the pads' rotational compliance about the closing axis x, a spring-damper (``k_rot``, N m/rad, damping
+      ratio ``zeta`` on the part's moment of inertia about the pads);
+    * rotational slip about that axis, elasto-plastic: when the spring's moment exceeds the breakaway moment
+      ``tau = mu F_grip r_pad`` (0.03-0.4 N m for the ranges below) the spring's rest angle follows, so the part
+      tilts in the grasp and stays tilted (the fingers' brake holds them: the grasp slips, it does not relax);
+    * translational slip out of the fingers when the load in the pads' plane (wrist y and z) exceeds
+      ``2 mu F_grip`` for 50 ms: the part drops (rare: 12-156 N).
+
+    The pads' translational compliance (2e4-1e5 N/m, estimate 9) is left out: in series with the arm's lateral
+    impedance (600-3000 N/m) it changes the tip's compliance by at most 3000/2e4 = 15 %, where the pads'
+    rotational compliance (2-20 N m/rad) is as soft as the arm's (30 N m/rad) or softer.
+
+    Per run: F_grip, mu and k_rot uniform in their ranges. v1 has none of this (``SimConfig.grasp`` None): its
+    part is rigid in the gripper and drops above a force of 10-30 N."""
+
+    grip_force_n: tuple[float, float] = (20.0, 130.0)
+    pad_friction: tuple[float, float] = (0.3, 0.6)
+    pad_radius_m: float = 0.005
+    pad_depth_m: float = 0.01
+    k_rot_nm_per_rad: tuple[float, float] = (2.0, 20.0)
+    zeta: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check_range("grasp", "grip_force_n", self.grip_force_n, 1.0, 185.0)
+        _check_range("grasp", "pad_friction", self.pad_friction, 0.05, 2.0)
+        _check_range("grasp", "k_rot_nm_per_rad", self.k_rot_nm_per_rad, 0.1, 200.0)
+        for name, low, high in (("pad_radius_m", 0.0005, 0.02), ("pad_depth_m", 0.002, 0.03), ("zeta", 0.05, 2.0)):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not low <= value <= high:
+                raise SimError(f"sim.grasp.{name} must be within [{low:.6g}, {high:.6g}], got {value!r}")
+
+
+@dataclass(frozen=True)
+class GraspDraw:
+    """One run's draw of :class:`GraspConfig`."""
+
+    grip_force_n: float
+    pad_friction: float
+    k_rot_nm_per_rad: float
+    slip_moment_nm: float  # mu F_grip r_pad
+    drop_force_n: float  # 2 mu F_grip
+    zeta: float
+
+    def describe(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def draw_grasp(config: GraspConfig, rng: np.random.Generator) -> GraspDraw:
+    u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
+    grip, mu = u(config.grip_force_n), u(config.pad_friction)
+    return GraspDraw(grip_force_n=grip, pad_friction=mu, k_rot_nm_per_rad=u(config.k_rot_nm_per_rad),
+                     slip_moment_nm=mu * grip * config.pad_radius_m,
+                     drop_force_n=2 * mu * grip, zeta=config.zeta)
+
+
 @dataclass(frozen=True)
 class ScenePose:
     """One run's draw of :class:`SceneConfig`: the mount's orientation and the part's pose in the gripper."""
@@ -109,6 +179,7 @@ class SimConfig:
     truth: TruthConfig = field(default_factory=TruthConfig)
     sensors: SensorsConfig | None = None  # nist-sim-v2's sensor models (nistbench.sim.sensors); None: v1's
     scene: SceneConfig | None = None  # nist-sim-v2's board and grasp poses; None: v1's (level, axis-aligned)
+    grasp: GraspConfig | None = None  # nist-sim-v2's compliant grasp that slips; None: v1's rigid grasp
 
     def __post_init__(self) -> None:
         rates = (("control", self.control_rate_hz), ("signal", self.signal_rate_hz),
@@ -134,10 +205,10 @@ class SimConfig:
             raise SimError(f"max duration must be positive, got {self.max_duration_s} s")
 
     def to_dict(self) -> dict:
-        """Every setting; without ``sensors`` and ``scene`` when they are None, so a v1 definition's dictionary
-        (kept in every run's metadata) is what it always was."""
+        """Every setting; without the nist-sim-v2 sections (``sensors``, ``scene``, ``grasp``) that are None, so
+        a v1 definition's dictionary (kept in every run's metadata) is what it always was."""
         out = asdict(self)
-        for part in ("sensors", "scene"):
+        for part in ("sensors", "scene", "grasp"):
             if getattr(self, part) is None:
                 del out[part]
         return out
@@ -159,19 +230,24 @@ class SimConfig:
                 data["truth"] = TruthConfig(**data["truth"])
             if data.get("sensors") is not None:
                 data["sensors"] = SensorsConfig.from_dict(data["sensors"])
-            if data.get("scene") is not None:
-                scene = data["scene"]
-                if not isinstance(scene, dict):
-                    raise SimError(f"sim.scene must be a mapping, got {type(scene).__name__}")
-                known = {f.name for f in dataclasses.fields(SceneConfig)}
-                extra = sorted(set(scene) - known)
-                if extra:
-                    raise SimError(f"unknown setting(s) sim.scene.{', sim.scene.'.join(extra)}; known: "
-                                   f"{', '.join(sorted(known))}")
-                data["scene"] = SceneConfig(**scene)
+            for part, kind in (("scene", SceneConfig), ("grasp", GraspConfig)):
+                if data.get(part) is not None:
+                    data[part] = _section(part, kind, data[part])
             return cls(**data)
         except (TypeError, ValueError, AttributeError) as exc:
             raise SimError(f"invalid simulation setting ({exc})") from None
+
+
+def _section(part: str, kind: type, values) -> object:
+    """A definition's ``sim.<part>`` mapping as ``kind``; an unknown key is refused, naming it and the known ones."""
+    if not isinstance(values, dict):
+        raise SimError(f"sim.{part} must be a mapping, got {type(values).__name__}")
+    known = {f.name for f in dataclasses.fields(kind)}
+    extra = sorted(set(values) - known)
+    if extra:
+        raise SimError(f"unknown setting(s) sim.{part}.{f', sim.{part}.'.join(extra)}; known: "
+                       f"{', '.join(sorted(known))}")
+    return kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
 
 
 @dataclass(frozen=True)
@@ -190,6 +266,7 @@ class RunSetup:
     image_noise: float
     grip_force_n: float
     scene: ScenePose | None = None  # nist-sim-v2 only
+    grasp: GraspDraw | None = None  # nist-sim-v2 only
 
     def describe(self) -> dict:
         return {"hole_offset_m": [float(v) for v in self.hole], "friction": self.friction,
@@ -199,13 +276,15 @@ class RunSetup:
                 "torque_noise_nm": self.torque_noise_nm, "force_bias_n": [float(v) for v in self.force_bias_n],
                 "torque_bias_nm": [float(v) for v in self.torque_bias_nm], "exposure": self.exposure,
                 "image_noise": self.image_noise, "grip_force_n": self.grip_force_n,
-                **({"scene": self.scene.describe()} if self.scene is not None else {})}
+                **({"scene": self.scene.describe()} if self.scene is not None else {}),
+                **({"grasp": self.grasp.describe()} if self.grasp is not None else {})}
 
 
-def draw_setup(config: SimConfig, rng: np.random.Generator, scene_rng: np.random.Generator | None = None
-               ) -> RunSetup:
-    """The run's randomization from ``rng``; with ``config.scene``, its scene pose from ``scene_rng`` (a stream of
-    its own, so v1's draws are the same with or without it)."""
+def draw_setup(config: SimConfig, rng: np.random.Generator, scene_rng: np.random.Generator | None = None,
+               grasp_rng: np.random.Generator | None = None) -> RunSetup:
+    """The run's randomization from ``rng``; with ``config.scene``, its scene pose from ``scene_rng``, with
+    ``config.grasp``, its grasp from ``grasp_rng`` (streams of their own, so v1's draws are the same with or
+    without them)."""
     r = config.randomization
     u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
     hole = rng.uniform(-r.hole_offset_m, r.hole_offset_m, 3)
@@ -217,4 +296,5 @@ def draw_setup(config: SimConfig, rng: np.random.Generator, scene_rng: np.random
                     force_noise_n=u(r.force_noise_n), torque_noise_nm=u(r.torque_noise_nm),
                     force_bias_n=rng.normal(0, r.force_bias_n, 3), torque_bias_nm=rng.normal(0, r.torque_bias_nm, 3),
                     exposure=u(r.exposure), image_noise=u(r.image_noise), grip_force_n=u(r.grip_force_n),
-                    scene=draw_scene(config.scene, scene_rng) if config.scene is not None else None)
+                    scene=draw_scene(config.scene, scene_rng) if config.scene is not None else None,
+                    grasp=draw_grasp(config.grasp, grasp_rng) if config.grasp is not None else None)

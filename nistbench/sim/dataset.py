@@ -18,7 +18,7 @@ import yaml
 from nistbench.atomic import write_atomic
 from nistbench.errors import SimError
 from nistbench.executors import Engine, Task, run_tasks
-from nistbench.sim.config import SceneConfig, SimConfig
+from nistbench.sim.config import GraspConfig, SceneConfig, SimConfig
 from nistbench.sim.sensors import SensorsConfig
 from nistbench.sim.tasks import TASKS, resolve_tasks
 from nistbench.workers import ignore_sigint
@@ -115,13 +115,14 @@ def quick(definition: DatasetDefinition) -> DatasetDefinition:
 
 def preview_definition() -> DatasetDefinition:
     """nist-sim-v2-preview: nist-sim-v1's tasks and policy with what nist-sim-v2 has so far, the sensor models
-    (``nistbench.sim.sensors``) and the scene and grasp poses unknown to the policy (``SceneConfig``), their
-    parameters from docs/simulator-v2-references.md, ROS's default JPEG quality (80) and seeds of its own
-    (200000+). Not a published dataset."""
-    sim = dataclasses.replace(SimConfig(), sensors=SensorsConfig(), scene=SceneConfig(), jpeg_quality=80)
+    (``nistbench.sim.sensors``), the scene and grasp poses unknown to the policy (``SceneConfig``) and the
+    compliant grasp that slips (``GraspConfig``), their parameters from docs/simulator-v2-references.md, ROS's
+    default JPEG quality (80) and seeds of its own (200000+). Not a published dataset."""
+    sim = dataclasses.replace(SimConfig(), sensors=SensorsConfig(), scene=SceneConfig(), grasp=GraspConfig(),
+                              jpeg_quality=80)
     return DatasetDefinition(name="nist-sim-v2-preview", seed=200_000, sim=sim,
                              description="nist-sim-v1's tasks and policy with nist-sim-v2's sensor models (F/T, "
-                                         "arm pose, camera) and scene and grasp poses.")
+                                         "arm pose, camera), scene and grasp poses and compliant grasp.")
 
 
 def variant(base: DatasetDefinition, changed: DatasetDefinition) -> DatasetDefinition:

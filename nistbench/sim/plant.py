@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nistbench.sim import gl
-from nistbench.sim.config import ScenePose
+from nistbench.sim.config import GraspDraw, ScenePose
 from nistbench.sim.policy import Command
 from nistbench.sim.scene import EE_MASS_KG, HIDDEN_GROUP, Gains, build_mjcf
 from nistbench.sim.tasks import TaskSpec
@@ -35,12 +35,14 @@ class Sensed:
 
 
 class Plant:
-    def __init__(self, spec: TaskSpec, *, image_px: int = 128) -> None:
+    def __init__(self, spec: TaskSpec, *, image_px: int = 128, pad_depth_m: float | None = None) -> None:
+        """``pad_depth_m`` builds nist-sim-v2's compliant grasp (``scene._held_part``); None, v1's rigid one."""
         mujoco = gl.import_mujoco()
         self.mujoco = mujoco
         self.spec = spec
         self.image_px = image_px
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(spec, image_px=image_px))
+        self.pad_depth_m = pad_depth_m
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(spec, image_px=image_px, pad_depth_m=pad_depth_m))
         self.data = mujoco.MjData(self.model)
         m = self.model
         name = lambda kind, n: mujoco.mj_name2id(m, kind, n)  # noqa: E731
@@ -59,6 +61,12 @@ class Plant:
         self._held_defaults = (m.body_mass[self.held].copy(), m.body_inertia[self.held].copy(),
                                int(m.geom_contype[self.held_geom]), int(m.geom_conaffinity[self.held_geom]))
         self._held_pose = (m.body_pos[self.held].copy(), m.body_quat[self.held].copy())
+        self.grasp = None  # the compliant grasp's draw (nist-sim-v2)
+        self.grasp_joint = None
+        if pad_depth_m is not None:
+            self.grasp_joint = name(mujoco.mjtObj.mjOBJ_JOINT, "grasp_rx")
+            self._grasp_dof = m.jnt_dofadr[self.grasp_joint]
+            self._grasp_qpos = m.jnt_qposadr[self.grasp_joint]
         self._mount_quat = m.body_quat[self.mount].copy()
         self._tilted = False  # a v2 scene: the mount is rotated, so truth is measured in the hole's frame
         self.gripped = True
@@ -71,9 +79,13 @@ class Plant:
 
     # --- run setup ---------------------------------------------------------------------------------------
 
-    def reset(self, *, hole: np.ndarray, friction: float, start: np.ndarray, scene: ScenePose | None = None) -> None:
+    def reset(self, *, hole: np.ndarray, friction: float, start: np.ndarray, scene: ScenePose | None = None,
+              grasp: GraspDraw | None = None) -> None:
         """A run's randomization: the hole's position, friction and the start; with ``scene`` (nist-sim-v2), the
-        mount's orientation and the part's pose in the gripper."""
+        mount's orientation and the part's pose in the gripper; with ``grasp`` (a plant built with
+        ``pad_depth_m``), the pads' stiffness and damping and the slip moment."""
+        if (grasp is None) != (self.grasp_joint is None):
+            raise ValueError("a compliant grasp needs a plant built with pad_depth_m, and only such a plant")
         mj, m, d = self.mujoco, self.model, self.data
         mj.mj_resetData(m, d)
         m.body_pos[self.mount] = hole
@@ -91,12 +103,47 @@ class Plant:
         m.body_mass[self.held], m.body_inertia[self.held] = mass, inertia
         m.geom_contype[self.held_geom], m.geom_conaffinity[self.held_geom] = contype, conaffinity
         m.geom_group[self.held_geom], m.geom_group[self.loose_geom] = 0, HIDDEN_GROUP
+        self.grasp = None
+        if grasp is not None:
+            self._set_grasp(grasp)
         self.gripped = True
         d.qpos[0:3] = start
         d.qpos[3:6] = 0.0
         self._gains = None
         self.apply(Command(start.copy(), np.zeros(3), np.zeros(3), Gains()))
         mj.mj_forward(m, d)
+
+    def _set_grasp(self, grasp: GraspDraw) -> None:
+        """The grasp hinge's stiffness k, damping 2 zeta sqrt(k I) with I the part's moment of inertia about the
+        hinge, and the spring's rest angle at 0 (no slip yet)."""
+        m = self.model
+        lever = self.spec.length / 2 - self.pad_depth_m  # the hinge to the part's centre of mass
+        inertia = float(m.body_inertia[self.held][0]) + self.spec.mass_kg * lever ** 2
+        m.jnt_stiffness[self.grasp_joint] = grasp.k_rot_nm_per_rad
+        m.dof_damping[self._grasp_dof] = 2 * grasp.zeta * math.sqrt(grasp.k_rot_nm_per_rad * inertia)
+        m.qpos_spring[self._grasp_qpos] = 0.0
+        self.grasp = grasp
+
+    def slip(self) -> None:
+        """Elasto-plastic slip of the grasp: where the pads' spring moment k (theta - theta_0) exceeds the
+        breakaway moment tau, the rest angle theta_0 follows to theta -+ tau / k (the part slips, keeping the
+        elastic deflection the friction holds)."""
+        if self.grasp is None or not self.gripped:
+            return
+        k, tau = self.grasp.k_rot_nm_per_rad, self.grasp.slip_moment_nm
+        theta = float(self.data.qpos[self._grasp_qpos])
+        rest = float(self.model.qpos_spring[self._grasp_qpos])
+        moment = k * (theta - rest)
+        if abs(moment) > tau:
+            self.model.qpos_spring[self._grasp_qpos] = theta - math.copysign(tau / k, moment)
+
+    def grasp_state(self) -> dict[str, float]:
+        """The part's tilt in the pads (rad): all of it (``grasp_rx_rad``) and what slipped (``slip_rad``, the
+        spring's rest angle); {} for v1's rigid grasp."""
+        if self.grasp_joint is None:
+            return {}
+        return {"grasp_rx_rad": float(self.data.qpos[self._grasp_qpos]),
+                "slip_rad": float(self.model.qpos_spring[self._grasp_qpos])}
 
     def release(self) -> None:
         """The gripper lets go: the held part becomes the free ``loose`` body, same pose and velocity."""

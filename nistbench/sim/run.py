@@ -7,6 +7,7 @@ the same file byte for byte (the Recorder's stamp clock).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,15 +31,15 @@ TARE_S = 0.1
 _PLANTS: dict[tuple[str, int], Plant] = {}
 
 
-def plant_for(spec: TaskSpec, image_px: int) -> Plant:
+def plant_for(spec: TaskSpec, image_px: int, pad_depth_m: float | None = None) -> Plant:
     """This process's plant: one model, data and renderer, reused across the runs of a task. A dataset's runs
     come task by task, so one plant (and one GL context) per process is kept; another task replaces it."""
-    key = (spec.name, image_px)
+    key = (spec.name, image_px, pad_depth_m)
     if key not in _PLANTS:
         for old in _PLANTS.values():
             old.close()
         _PLANTS.clear()
-        _PLANTS[key] = Plant(spec, image_px=image_px)
+        _PLANTS[key] = Plant(spec, image_px=image_px, pad_depth_m=pad_depth_m)
     return _PLANTS[key]
 
 
@@ -57,6 +58,7 @@ class RunResult:
     wall_s: float = 0.0
     path: Path | None = None
     truth_jumps: int = 0  # transitions the domain does not allow (see TruthTracker)
+    max_slip_rad: float = 0.0  # nist-sim-v2: the largest tilt the part slipped in the grasp, at the frames
 
 
 def failure_reason(states: list[str], endings: list[tuple[str, str]], gripped: bool) -> tuple[str, str]:
@@ -94,9 +96,14 @@ def scene_stream(seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed).spawn(7)[6])
 
 
+def grasp_stream(seed: int) -> np.random.Generator:
+    """The stream of nist-sim-v2's grasp (the seed sequence's eighth child)."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(8)[7])
+
+
 def setup_for(seed: int, config: SimConfig) -> RunSetup:
     """The randomization a run with this seed gets (the same hole, friction, ... whatever drives it)."""
-    return draw_setup(config, seed_streams(seed)[0], scene_stream(seed))
+    return draw_setup(config, seed_streams(seed)[0], scene_stream(seed), grasp_stream(seed))
 
 
 def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
@@ -118,9 +125,10 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
     domain = domain or load_domain()
     spec = get_task(task)
     setup_rng, noise_rng, image_rng = seed_streams(seed)
-    setup = setup or draw_setup(config, setup_rng, scene_stream(seed))
-    plant = plant_for(spec, config.image_px)
-    plant.reset(hole=setup.hole, friction=setup.friction, start=setup.start, scene=setup.scene)
+    setup = setup or draw_setup(config, setup_rng, scene_stream(seed), grasp_stream(seed))
+    plant = plant_for(spec, config.image_px, None if config.grasp is None else config.grasp.pad_depth_m)
+    plant.reset(hole=setup.hole, friction=setup.friction, start=setup.start, scene=setup.scene,
+                grasp=setup.grasp)
     policy = controller if controller is not None else OpenLoopPolicy(setup.policy, depth_m=spec.depth)
     tracker = TruthTracker(spec, domain, config.truth)
     r = config.randomization
@@ -161,7 +169,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
     states: list[str] = []
     primitive_name: str | None = None
     tare = np.zeros(6)
-    over_grip_s, done_at, k, primitive_count = 0.0, None, 0, 0
+    over_grip_s, done_at, k, primitive_count, max_slip = 0.0, None, 0, 0, 0.0
     try:
         for k in range(n_ctrl + 1):
             t = k / config.control_rate_hz
@@ -199,6 +207,8 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                                                        (*force, *torque))))
                 if (k // ctrl_per_signal) % signal_per_image == 0:
                     geometry = plant.geometry()
+                    if plant.grasp_joint is not None:
+                        max_slip = max(max_slip, abs(plant.grasp_state()["slip_rad"]))
                     state, predicates = tracker.update(geometry, primitive_name)
                     states.append(state)
                     wanted = render and (recorder is not None or on_frame is not None)
@@ -216,13 +226,15 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                 done_at = t if done_at is None else done_at
                 if t - done_at >= setup.policy.hold_s:
                     break
-            if plant.gripped:
-                over_grip_s = over_grip_s + 1 / config.control_rate_hz \
-                    if np.linalg.norm(s.force) > setup.grip_force_n else 0.0
+            if plant.gripped:  # v1: any force above the grip force; v2: the load in the pads' plane (y, z)
+                load, limit = (np.linalg.norm(s.force), setup.grip_force_n) if setup.grasp is None else \
+                    (math.hypot(s.force[1], s.force[2]), setup.grasp.drop_force_n)
+                over_grip_s = over_grip_s + 1 / config.control_rate_hz if load > limit else 0.0
                 if over_grip_s >= GRIP_SLIP_S:
                     plant.release()
             plant.apply(cmd)
             plant.step(physics_per_ctrl)
+            plant.slip()
         if hasattr(policy, "run_outcome"):
             outcome, reason = policy.run_outcome(states, plant.gripped)
         else:
@@ -237,7 +249,8 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
     return RunResult(run_id=run_id, task=spec.name, seed=seed, outcome=outcome, reason=reason,
                      duration_s=k / config.control_rate_hz, frames=len(states), states=states,
                      endings=list(getattr(policy, "endings", [])), setup=setup, wall_s=time.perf_counter() - wall0,
-                     path=None if recorder is None else Path(path), truth_jumps=tracker.jumps)
+                     path=None if recorder is None else Path(path), truth_jumps=tracker.jumps,
+                     max_slip_rad=max_slip)
 
 
 def _expose(image: np.ndarray, setup: RunSetup, rng: np.random.Generator) -> np.ndarray:

@@ -106,7 +106,32 @@ HIDDEN_GROUP = 5  # geom group the renderer does not draw (the part not in play)
 PARKED = (0.25, 0.25, FLOOR_Z + 0.025)  # where the loose part waits, standing on the board, out of the camera's view
 
 
-def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
+GRASP_ARMATURE = 1e-6  # kg m^2 on the grasp hinge: the fingers' share; keeps the mass matrix positive definite
+# when the released part's mass is zeroed
+GRASP_STOP_RAD = 0.5  # the grasp hinge's stop: a part slipped this far leans on a finger's edge (estimate)
+
+
+def _held_part(spec: TaskSpec, shape: str, pad_depth_m: float | None) -> str:
+    """The held part below the wrist: fixed to it (v1) or, with ``pad_depth_m`` (nist-sim-v2's compliant grasp),
+    on one hinge about the fingers' closing axis x at the pads, ``pad_depth_m`` below the part's top
+    (``grasp_rx``, with a stop at +-``GRASP_STOP_RAD``). Its spring (the pads' rotational compliance), damping and the spring's rest angle (moved by
+    the plant when the grasp slips) are set per run (``Plant``)."""
+    half_len = spec.length / 2
+    part = f"""<inertial pos="0 0 0" mass="{spec.mass_kg:.7g}" diaginertia="{_f(_part_inertia(spec))}"/>
+          <geom name="part" {shape} material="part"/>
+          <site name="tip" pos="0 0 {-half_len:.7g}" group="{HIDDEN_GROUP}"/>"""
+    joint = "" if pad_depth_m is None else \
+        f"""<joint name="grasp_rx" axis="1 0 0" pos="0 0 {half_len - pad_depth_m:.7g}" armature="{GRASP_ARMATURE:.7g}"
+                 limited="true" range="-{GRASP_STOP_RAD} {GRASP_STOP_RAD}" solreflimit="0.002 1"
+                 solimplimit="0.99 0.999 0.0001"/>
+          """
+    return f"""<body name="held" pos="0 0 {-half_len:.7g}">
+          {joint}{part}
+        </body>"""
+
+
+def build_mjcf(spec: TaskSpec, *, image_px: int = 128, pad_depth_m: float | None = None) -> str:
+    """The task's scene; ``pad_depth_m`` gives nist-sim-v2's compliant grasp (:func:`_held_part`)."""
     g = _Geoms()
     (_rect_hole if spec.shape == "rect" else _round_hole)(g, spec)
     mx, my = spec.mount[0] / 2, spec.mount[1] / 2
@@ -157,11 +182,7 @@ def build_mjcf(spec: TaskSpec, *, image_px: int = 128) -> str:
       <body name="wrist" pos="0 0 {spec.length:.7g}" gravcomp="1">
         <inertial pos="0 0 0" mass="{WRIST_MASS_KG}" diaginertia="1e-5 1e-5 1e-5"/>
         <site name="ft" group="{HIDDEN_GROUP}"/>
-        <body name="held" pos="0 0 {-half_len:.7g}">
-          <inertial pos="0 0 0" mass="{spec.mass_kg:.7g}" diaginertia="{_f(_part_inertia(spec))}"/>
-          <geom name="part" {shape} material="part"/>
-          <site name="tip" pos="0 0 {-half_len:.7g}" group="{HIDDEN_GROUP}"/>
-        </body>
+        {_held_part(spec, shape, pad_depth_m)}
       </body>
     </body>
     <body name="loose" pos="{_f(PARKED)}">
