@@ -1,5 +1,6 @@
 """Simulator throughput: simulated seconds per wall second, with and without recording and images, and with
-nist-sim-v2's sensor models (nistbench.sim.sensors).
+nist-sim-v2's realism features added one at a time (sensor models, scene and grasp poses, compliant grasp,
+appearance).
 
     python benchmarks/sim_throughput.py            # 2 runs of each of the 8 tasks per variant
     python benchmarks/sim_throughput.py --quick    # 1 run of 3 tasks per variant
@@ -23,7 +24,8 @@ import time
 from pathlib import Path
 
 from nistbench.sim import gl
-from nistbench.sim.config import SimConfig
+from nistbench.sim.appearance import AppearanceConfig
+from nistbench.sim.config import GraspConfig, SceneConfig, SimConfig
 from nistbench.sim.dataset import SEED_STRIDE
 from nistbench.sim.run import simulate_run
 from nistbench.sim.sensors import SensorsConfig
@@ -42,12 +44,17 @@ def main() -> None:
     order = list(TASKS)
     # Seeds far from the published dataset's (seed + 1000 * task index + k), so no published run is reused.
     cells = [(t, BENCH_SEED + SEED_STRIDE * order.index(t) + k) for t in tasks for k in range(runs)]
-    variants = [
-        ("physics only (baseline)", None, False, 128, None),
-        ("recorded, no images", "file", False, 128, None),
-        ("recorded, 128 px at 10 Hz", "file", True, 128, None),
-        ("recorded, 500 px at 10 Hz", "file", True, 500, None),
-        ("recorded, 128 px, v2 sensor models", "file", True, 128, SensorsConfig()),
+    v2 = {"sensors": SensorsConfig()}
+    variants = [  # name, written to a file, rendered, the SimConfig's changes
+        ("physics only (baseline)", None, False, {}),
+        ("recorded, no images", "file", False, {}),
+        ("recorded, 128 px at 10 Hz", "file", True, {}),
+        ("recorded, 500 px at 10 Hz", "file", True, {"image_px": 500}),
+        ("recorded, 128 px, v2 sensor models", "file", True, v2),
+        ("... + v2 scene and grasp poses", "file", True, {**v2, "scene": SceneConfig()}),
+        ("... + v2 compliant grasp", "file", True, {**v2, "scene": SceneConfig(), "grasp": GraspConfig()}),
+        ("... + v2 appearance (nist-sim-v2-preview)", "file", True,
+         {**v2, "scene": SceneConfig(), "grasp": GraspConfig(), "appearance": AppearanceConfig()}),
     ]
     mujoco = gl.import_mujoco()  # chooses the headless GL backend before mujoco is imported
     print(f"{platform.node()} {platform.processor() or platform.machine()}, Python {platform.python_version()}, "
@@ -57,8 +64,8 @@ def main() -> None:
     results = []
     base_wall = None
     with tempfile.TemporaryDirectory() as tmp:
-        for name, mode, render, px, sensors in variants:
-            config = dataclasses.replace(SimConfig(), image_px=px, sensors=sensors)
+        for name, mode, render, changes in variants:
+            config = dataclasses.replace(SimConfig(), **changes)
             wall = sim = 0.0
             sizes = []
             for i, (t, seed) in enumerate(cells):

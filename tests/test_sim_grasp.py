@@ -113,7 +113,7 @@ def test_v1_scene_and_plant_are_unchanged_without_a_grasp_section():
 
 
 def test_bad_grasp_settings_are_refused_naming_the_key():
-    with pytest.raises(SimError, match=r"sim.grasp.grip_force_n must be a pair low <= high within \[1, 185\]"):
+    with pytest.raises(SimError, match=r"sim.grasp.grip_force_n must be within \[1, 185\]"):
         GraspConfig(grip_force_n=(20.0, 300.0))
     with pytest.raises(SimError, match=r"sim.grasp.zeta must be within"):
         GraspConfig(zeta=-1.0)

@@ -1,12 +1,13 @@
 # nist-sim-v2-preview: nist-sim-v1's tasks and policy with what nist-sim-v2 has so far: the sensor models (the
 # F/T sensor, the arm's pose, the camera: nistbench/sim/sensors.py), the board's tilt, the hole's yaw and the
-# part's pose in the gripper, unknown to the policy (SceneConfig in nistbench/sim/config.py), and the compliant
-# grasp that slips (GraspConfig), each parameter from the real-world references in
+# part's pose in the gripper, unknown to the policy (SceneConfig in nistbench/sim/config.py), the compliant
+# grasp that slips (GraspConfig) and the appearance (materials, lighting, camera error:
+# nistbench/sim/appearance.py), each parameter from the real-world references in
 # docs/simulator-v2-references.md, and seeds of its own. Not published.
 #   nistbench record --definition benchmarks/datasets/nist-sim-v2-preview.yaml --out data/nist-sim-v2-preview --jobs 2
 name: nist-sim-v2-preview
 description: nist-sim-v1's tasks and policy with nist-sim-v2's sensor models (F/T,
-  arm pose, camera), scene and grasp poses and compliant grasp.
+  arm pose, camera), scene and grasp poses, compliant grasp and appearance.
 tasks:
 - round-12mm
 - round-16mm
@@ -201,3 +202,16 @@ sim:
     - 2.0
     - 20.0
     zeta: 0.5
+  appearance:
+    light_elevation_deg:
+    - 45.0
+    - 90.0
+    light_intensity:
+    - 0.5
+    - 1.0
+    colour_temperature_k:
+    - 3000.0
+    - 6500.0
+    white_balance_k: 4750.0
+    camera_offset_m: 0.001
+    camera_tilt_rad: 0.017453292519943295

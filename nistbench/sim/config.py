@@ -10,7 +10,8 @@ import numpy as np
 
 from nistbench.errors import SimError
 from nistbench.sim.policy import PolicyConfig
-from nistbench.sim.sensors import SensorsConfig, quat_multiply
+from nistbench.sim.appearance import AppearanceConfig, AppearanceDraw, draw_appearance
+from nistbench.sim.sensors import SensorsConfig, check_ranges, quat_multiply
 from nistbench.sim.truth import TruthConfig
 
 PHYSICS_RATE_HZ = 1000  # the MJCF's 1 ms step
@@ -60,16 +61,6 @@ class SceneConfig:
                 raise SimError(f"sim.scene.{name} must be within [0, {high:.6g}], got {value!r}")
 
 
-def _check_range(section: str, name: str, value, low: float, high: float) -> None:
-    """A (low, high) pair inside [low, high] of the physics, low <= high; one line naming the key otherwise."""
-    ok = (isinstance(value, tuple) and len(value) == 2
-          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-          and low <= value[0] <= value[1] <= high)
-    if not ok:
-        raise SimError(f"sim.{section}.{name} must be a pair low <= high within [{low:.6g}, {high:.6g}], "
-                       f"got {value!r}")
-
-
 @dataclass(frozen=True)
 class GraspConfig:
     """nist-sim-v2's compliant grasp (docs/simulator-v2-references.md, section 3 and estimate 9). The Hand-E's
@@ -98,13 +89,9 @@ class GraspConfig:
     zeta: float = 0.5
 
     def __post_init__(self) -> None:
-        _check_range("grasp", "grip_force_n", self.grip_force_n, 1.0, 185.0)
-        _check_range("grasp", "pad_friction", self.pad_friction, 0.05, 2.0)
-        _check_range("grasp", "k_rot_nm_per_rad", self.k_rot_nm_per_rad, 0.1, 200.0)
-        for name, low, high in (("pad_radius_m", 0.0005, 0.02), ("pad_depth_m", 0.002, 0.03), ("zeta", 0.05, 2.0)):
-            value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not low <= value <= high:
-                raise SimError(f"sim.grasp.{name} must be within [{low:.6g}, {high:.6g}], got {value!r}")
+        check_ranges(self, "sim.grasp", {"grip_force_n": (1.0, 185.0), "pad_friction": (0.05, 2.0),
+                                         "pad_radius_m": (0.0005, 0.02), "pad_depth_m": (0.002, 0.03),
+                                         "k_rot_nm_per_rad": (0.1, 200.0), "zeta": (0.05, 2.0)})
 
 
 @dataclass(frozen=True)
@@ -180,6 +167,7 @@ class SimConfig:
     sensors: SensorsConfig | None = None  # nist-sim-v2's sensor models (nistbench.sim.sensors); None: v1's
     scene: SceneConfig | None = None  # nist-sim-v2's board and grasp poses; None: v1's (level, axis-aligned)
     grasp: GraspConfig | None = None  # nist-sim-v2's compliant grasp that slips; None: v1's rigid grasp
+    appearance: AppearanceConfig | None = None  # nist-sim-v2's materials, lighting, camera error; None: v1's
 
     def __post_init__(self) -> None:
         rates = (("control", self.control_rate_hz), ("signal", self.signal_rate_hz),
@@ -205,10 +193,10 @@ class SimConfig:
             raise SimError(f"max duration must be positive, got {self.max_duration_s} s")
 
     def to_dict(self) -> dict:
-        """Every setting; without the nist-sim-v2 sections (``sensors``, ``scene``, ``grasp``) that are None, so
-        a v1 definition's dictionary (kept in every run's metadata) is what it always was."""
+        """Every setting; without the nist-sim-v2 sections (``sensors``, ``scene``, ``grasp``, ``appearance``)
+        that are None, so a v1 definition's dictionary (kept in every run's metadata) is what it always was."""
         out = asdict(self)
-        for part in ("sensors", "scene", "grasp"):
+        for part in ("sensors", "scene", "grasp", "appearance"):
             if getattr(self, part) is None:
                 del out[part]
         return out
@@ -230,7 +218,7 @@ class SimConfig:
                 data["truth"] = TruthConfig(**data["truth"])
             if data.get("sensors") is not None:
                 data["sensors"] = SensorsConfig.from_dict(data["sensors"])
-            for part, kind in (("scene", SceneConfig), ("grasp", GraspConfig)):
+            for part, kind in (("scene", SceneConfig), ("grasp", GraspConfig), ("appearance", AppearanceConfig)):
                 if data.get(part) is not None:
                     data[part] = _section(part, kind, data[part])
             return cls(**data)
@@ -267,6 +255,7 @@ class RunSetup:
     grip_force_n: float
     scene: ScenePose | None = None  # nist-sim-v2 only
     grasp: GraspDraw | None = None  # nist-sim-v2 only
+    appearance: AppearanceDraw | None = None  # nist-sim-v2 only
 
     def describe(self) -> dict:
         return {"hole_offset_m": [float(v) for v in self.hole], "friction": self.friction,
@@ -277,14 +266,16 @@ class RunSetup:
                 "torque_bias_nm": [float(v) for v in self.torque_bias_nm], "exposure": self.exposure,
                 "image_noise": self.image_noise, "grip_force_n": self.grip_force_n,
                 **({"scene": self.scene.describe()} if self.scene is not None else {}),
-                **({"grasp": self.grasp.describe()} if self.grasp is not None else {})}
+                **({"grasp": self.grasp.describe()} if self.grasp is not None else {}),
+                **({"appearance": self.appearance.describe()} if self.appearance is not None else {})}
 
 
 def draw_setup(config: SimConfig, rng: np.random.Generator, scene_rng: np.random.Generator | None = None,
-               grasp_rng: np.random.Generator | None = None) -> RunSetup:
+               grasp_rng: np.random.Generator | None = None, appearance_rng: np.random.Generator | None = None
+               ) -> RunSetup:
     """The run's randomization from ``rng``; with ``config.scene``, its scene pose from ``scene_rng``, with
-    ``config.grasp``, its grasp from ``grasp_rng`` (streams of their own, so v1's draws are the same with or
-    without them)."""
+    ``config.grasp``, its grasp from ``grasp_rng``, with ``config.appearance``, its lighting and camera error
+    from ``appearance_rng`` (streams of their own, so v1's draws are the same with or without them)."""
     r = config.randomization
     u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
     hole = rng.uniform(-r.hole_offset_m, r.hole_offset_m, 3)
@@ -297,4 +288,6 @@ def draw_setup(config: SimConfig, rng: np.random.Generator, scene_rng: np.random
                     force_bias_n=rng.normal(0, r.force_bias_n, 3), torque_bias_nm=rng.normal(0, r.torque_bias_nm, 3),
                     exposure=u(r.exposure), image_noise=u(r.image_noise), grip_force_n=u(r.grip_force_n),
                     scene=draw_scene(config.scene, scene_rng) if config.scene is not None else None,
-                    grasp=draw_grasp(config.grasp, grasp_rng) if config.grasp is not None else None)
+                    grasp=draw_grasp(config.grasp, grasp_rng) if config.grasp is not None else None,
+                    appearance=draw_appearance(config.appearance, appearance_rng)
+                    if config.appearance is not None else None)

@@ -18,6 +18,7 @@ import yaml
 from nistbench.atomic import write_atomic
 from nistbench.errors import SimError
 from nistbench.executors import Engine, Task, run_tasks
+from nistbench.sim.appearance import AppearanceConfig
 from nistbench.sim.config import GraspConfig, SceneConfig, SimConfig
 from nistbench.sim.sensors import SensorsConfig
 from nistbench.sim.tasks import TASKS, resolve_tasks
@@ -115,14 +116,15 @@ def quick(definition: DatasetDefinition) -> DatasetDefinition:
 
 def preview_definition() -> DatasetDefinition:
     """nist-sim-v2-preview: nist-sim-v1's tasks and policy with what nist-sim-v2 has so far, the sensor models
-    (``nistbench.sim.sensors``), the scene and grasp poses unknown to the policy (``SceneConfig``) and the
-    compliant grasp that slips (``GraspConfig``), their parameters from docs/simulator-v2-references.md, ROS's
+    (``nistbench.sim.sensors``), the scene and grasp poses unknown to the policy (``SceneConfig``), the
+    compliant grasp that slips (``GraspConfig``) and the appearance (``nistbench.sim.appearance``), their parameters from docs/simulator-v2-references.md, ROS's
     default JPEG quality (80) and seeds of its own (200000+). Not a published dataset."""
     sim = dataclasses.replace(SimConfig(), sensors=SensorsConfig(), scene=SceneConfig(), grasp=GraspConfig(),
-                              jpeg_quality=80)
+                              appearance=AppearanceConfig(), jpeg_quality=80)
     return DatasetDefinition(name="nist-sim-v2-preview", seed=200_000, sim=sim,
                              description="nist-sim-v1's tasks and policy with nist-sim-v2's sensor models (F/T, "
-                                         "arm pose, camera), scene and grasp poses and compliant grasp.")
+                                         "arm pose, camera), scene and grasp poses, compliant grasp and "
+                                         "appearance.")
 
 
 def variant(base: DatasetDefinition, changed: DatasetDefinition) -> DatasetDefinition:

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from nistbench.sim import gl
-from nistbench.sim.config import GraspDraw, ScenePose
+from nistbench.sim import appearance as looks
+from nistbench.sim.config import AppearanceDraw, GraspDraw, ScenePose
 from nistbench.sim.policy import Command
 from nistbench.sim.scene import EE_MASS_KG, HIDDEN_GROUP, Gains, build_mjcf
 from nistbench.sim.tasks import TaskSpec
@@ -68,6 +69,10 @@ class Plant:
             self._grasp_dof = m.jnt_dofadr[self.grasp_joint]
             self._grasp_qpos = m.jnt_qposadr[self.grasp_joint]
         self._mount_quat = m.body_quat[self.mount].copy()
+        mat = lambda n: name(mujoco.mjtObj.mjOBJ_MATERIAL, n)  # noqa: E731
+        self._materials = {n: mat(n) for n in ("part", "mount", "riser", "board")}
+        self._looks = (m.mat_rgba.copy(), m.mat_specular.copy(), m.mat_shininess.copy(), m.light_dir.copy(),
+                       m.light_diffuse.copy(), m.cam_pos.copy(), m.cam_quat.copy())
         self._tilted = False  # a v2 scene: the mount is rotated, so truth is measured in the hole's frame
         self.gripped = True
         self._force_adr = m.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, "F")]
@@ -80,10 +85,11 @@ class Plant:
     # --- run setup ---------------------------------------------------------------------------------------
 
     def reset(self, *, hole: np.ndarray, friction: float, start: np.ndarray, scene: ScenePose | None = None,
-              grasp: GraspDraw | None = None) -> None:
+              grasp: GraspDraw | None = None, appearance: AppearanceDraw | None = None) -> None:
         """A run's randomization: the hole's position, friction and the start; with ``scene`` (nist-sim-v2), the
         mount's orientation and the part's pose in the gripper; with ``grasp`` (a plant built with
-        ``pad_depth_m``), the pads' stiffness and damping and the slip moment."""
+        ``pad_depth_m``), the pads' stiffness and damping and the slip moment; with ``appearance``, the task's
+        materials, the run's light and the camera's pose error (without: v1's looks)."""
         if (grasp is None) != (self.grasp_joint is None):
             raise ValueError("a compliant grasp needs a plant built with pad_depth_m, and only such a plant")
         mj, m, d = self.mujoco, self.model, self.data
@@ -106,12 +112,33 @@ class Plant:
         self.grasp = None
         if grasp is not None:
             self._set_grasp(grasp)
+        self._set_looks(appearance)
         self.gripped = True
         d.qpos[0:3] = start
         d.qpos[3:6] = 0.0
         self._gains = None
         self.apply(Command(start.copy(), np.zeros(3), np.zeros(3), Gains()))
         mj.mj_forward(m, d)
+
+    def _set_looks(self, draw: AppearanceDraw | None) -> None:
+        """v1's materials, light and camera pose, then, with ``draw``, nist-sim-v2's: the task's part material,
+        the dark board, the run's light (direction, colour) and the camera offset and rotated in the end-effector
+        frame."""
+        m = self.model
+        rgba, specular, shininess, light_dir, light_diffuse, cam_pos, cam_quat = self._looks
+        m.mat_rgba[:], m.mat_specular[:], m.mat_shininess[:] = rgba, specular, shininess
+        m.light_dir[:], m.light_diffuse[:], m.cam_pos[:], m.cam_quat[:] = light_dir, light_diffuse, cam_pos, cam_quat
+        if draw is None:
+            return
+        for material, key in ((looks.PART_MATERIALS[self.spec.name], "part"), (looks.MOUNT_MATERIAL, "mount"),
+                              (looks.RISER_MATERIAL, "riser")):
+            i = self._materials[key]
+            m.mat_rgba[i], m.mat_specular[i], m.mat_shininess[i] = material.rgba, material.specular, material.shininess
+        m.mat_rgba[self._materials["board"]] = looks.BOARD_RGBA
+        m.light_dir[0], m.light_diffuse[0] = draw.light_dir, draw.light_diffuse
+        c = self.camera
+        m.cam_pos[c] = cam_pos[c] + draw.camera_offset
+        self.mujoco.mju_mulQuat(m.cam_quat[c], looks.rotvec_quat(draw.camera_rotvec), cam_quat[c].copy())
 
     def _set_grasp(self, grasp: GraspDraw) -> None:
         """The grasp hinge's stiffness k, damping 2 zeta sqrt(k I) with I the part's moment of inertia about the

@@ -60,7 +60,7 @@ def _check(label: str, value, lo: float, hi: float) -> None:
             raise SimError(f"{label} must be within [{lo:g}, {hi:g}], got {_show(value)}")
 
 
-def _ranges(obj, prefix: str, limits: dict[str, tuple[float, float]]) -> None:
+def check_ranges(obj, prefix: str, limits: dict[str, tuple[float, float]]) -> None:
     """Every field of ``obj`` within its limits; a field whose default is a pair is a per-run range (low, high)
     and one whose default has three entries is per axis (x, y, z)."""
     for f in dataclasses.fields(obj):
@@ -105,7 +105,7 @@ class ForceTorqueConfig:
     latency_s: float = 0.0013  # 0.3 ms to the Ethernet output (S1) + 1 ms transport; the filter's delay is its own
 
     def validate(self, prefix: str = "sim.sensors.force_torque") -> None:
-        _ranges(self, prefix, {
+        check_ranges(self, prefix, {
             "range_n": (1.0, 10_000.0), "range_nm": (0.01, 1_000.0), "resolution_n": (0.0, 10.0),
             "resolution_nm": (0.0, 1.0), "white_noise_n": (0.0, 10.0), "white_noise_nm": (0.0, 1.0),
             "coloured_noise_n": (0.0, 10.0), "coloured_noise_nm": (0.0, 1.0), "coloured_tau_s": (1e-4, 100.0),
@@ -128,7 +128,7 @@ class PoseConfig:
     angular_velocity_noise_radps: float = 5e-3
 
     def validate(self, prefix: str = "sim.sensors.pose") -> None:
-        _ranges(self, prefix, {
+        check_ranges(self, prefix, {
             "accuracy_m": (0.0, 0.01), "error_gradient": (0.0, 0.1), "orientation_error_rad": (0.0, 0.1),
             "noise_m": (0.0, 1e-3), "resolution_m": (0.0, 1e-3), "velocity_cutoff_hz": (0.1, 1_000.0),
             "angular_velocity_noise_radps": (0.0, 1.0)})
@@ -148,7 +148,7 @@ class CameraConfig:
     viewing_distance_m: float = 0.1
 
     def validate(self, prefix: str = "sim.sensors.camera") -> None:
-        _ranges(self, prefix, {
+        check_ranges(self, prefix, {
             "exposure_gain": (0.05, 20.0), "white_balance": (0.2, 5.0), "exposure_time_s": (1e-5, 0.5),
             "read_noise": (0.0, 50.0), "shot_noise": (0.0, 10.0), "sensor_px": (16, 100_000),
             "viewing_distance_m": (0.01, 2.0)})
