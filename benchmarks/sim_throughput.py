@@ -5,9 +5,9 @@ appearance).
     python benchmarks/sim_throughput.py            # 2 runs of each of the 8 tasks per variant
     python benchmarks/sim_throughput.py --quick    # 1 run of 3 tasks per variant
 
-Every variant simulates the same runs (same tasks and seeds, so the same physics) in this process, one after
-another; the baseline is the physics and policy alone (no file, no rendering). Ratios are wall time per
-simulated second over the baseline's (the sensor models change what the policy measures, so their runs last
+Every variant simulates the same runs (same tasks and seeds, so the same physics) in this process, task by
+task with every variant on each task's runs before the next task; the baseline is the physics and policy alone
+(no file, no rendering). Ratios are wall time per simulated second over the baseline's (the sensor models change what the policy measures, so their runs last
 differently long). The 120-run dataset itself is timed with the real command (docs/simulator.md):
 
     time nistbench record --tasks all --runs-per-task 15 --out data/nist-sim-v1 --jobs 2
@@ -61,25 +61,27 @@ def main() -> None:
           f"mujoco {mujoco.__version__}; {len(cells)} runs per variant ({', '.join(tasks)}), one process")
     for t, seed in cells[:3]:  # warm up: build each task's plant and renderer outside the timing
         simulate_run(None, run_id="w", task=t, seed=seed, render=False)
-    results = []
-    base_wall = None
+    totals = {name: [0.0, 0.0, []] for name, *_ in variants}  # simulated s, wall s, file sizes
     with tempfile.TemporaryDirectory() as tmp:
-        for name, mode, render, changes in variants:
-            config = dataclasses.replace(SimConfig(), **changes)
-            wall = sim = 0.0
-            sizes = []
-            for i, (t, seed) in enumerate(cells):
-                path = Path(tmp) / f"{i}.mcap" if mode else None
-                t0 = time.perf_counter()
-                r = simulate_run(path, run_id=f"r{i}", task=t, seed=seed, config=config, render=render,
-                                 overwrite=True)
-                wall += time.perf_counter() - t0
-                sim += r.duration_s
-                if path is not None:
-                    sizes.append(path.stat().st_size)
-                    path.unlink()
-            base_wall = base_wall or wall / sim
-            results.append((name, sim, wall, sizes))
+        # task by task, every variant on that task's runs: a change of the machine's load while the benchmark
+        # runs reaches every variant alike
+        for task in tasks:
+            for name, mode, render, changes in variants:
+                config = dataclasses.replace(SimConfig(), **changes)
+                for i, (t, seed) in enumerate(cells):
+                    if t != task:
+                        continue
+                    path = Path(tmp) / f"{i}.mcap" if mode else None
+                    t0 = time.perf_counter()
+                    r = simulate_run(path, run_id=f"r{i}", task=t, seed=seed, config=config, render=render,
+                                     overwrite=True)
+                    totals[name][1] += time.perf_counter() - t0
+                    totals[name][0] += r.duration_s
+                    if path is not None:
+                        totals[name][2].append(path.stat().st_size)
+                        path.unlink()
+    results = [(name, *totals[name]) for name, *_ in variants]
+    base_wall = results[0][2] / results[0][1]
     print()
     print("| variant | simulated s | wall s | sim s / wall s | time / baseline | MB per run (mean) |")
     print("|---|---:|---:|---:|---:|---:|")

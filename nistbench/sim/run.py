@@ -212,8 +212,10 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                                                        (*force, *torque))))
                 if (k // ctrl_per_signal) % signal_per_image == 0:
                     geometry = plant.geometry()
-                    if plant.grasp_joint is not None:
-                        max_slip = max(max_slip, abs(plant.grasp_state()["slip_rad"]))
+                    measures = geometry.measures()
+                    if plant.grasp_joint is not None:  # v2: what the part slipped in the grasp, in the truth
+                        measures["grasp_slip_rad"] = plant.grasp_state()["slip_rad"]
+                        max_slip = max(max_slip, abs(measures["grasp_slip_rad"]))
                     state, predicates = tracker.update(geometry, primitive_name)
                     states.append(state)
                     wanted = render and (recorder is not None or on_frame is not None)
@@ -224,7 +226,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                     if recorder is not None:
                         if image is not None:
                             recorder.image(t_ns, image)
-                        recorder.truth(t_ns, state, predicates, geometry.measures())
+                        recorder.truth(t_ns, state, predicates, measures)
                     if on_frame is not None:
                         on_frame(t_ns, image, state)
             if policy.done:
