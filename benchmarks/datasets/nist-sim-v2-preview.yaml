@@ -43,6 +43,8 @@ sim:
     search_phase_rad: 0.0
     drop_threshold_m: 0.0005
     search_limit_s: 25.0
+    search_yaw_amplitude_rad: 0.06981317007977318
+    search_yaw_freq_hz: 2.0
     insert_speed_mps: 0.0025
     insert_extra_m: 0.002
     stall_speed_mps: 0.0005

@@ -194,8 +194,10 @@ class SimConfig:
 
     def to_dict(self) -> dict:
         """Every setting; without the nist-sim-v2 sections (``sensors``, ``scene``, ``grasp``, ``appearance``)
-        that are None, so a v1 definition's dictionary (kept in every run's metadata) is what it always was."""
+        that are None, nor the policy's yaw rocking when it is off, so a v1 definition's dictionary (kept in
+        every run's metadata) is what it always was."""
         out = asdict(self)
+        out["policy"] = self.policy.to_dict()
         for part in ("sensors", "scene", "grasp", "appearance"):
             if getattr(self, part) is None:
                 del out[part]

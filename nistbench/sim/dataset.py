@@ -10,6 +10,7 @@ or more runs per task gives the same runs, and folders of one definition can be 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -119,8 +120,13 @@ def preview_definition() -> DatasetDefinition:
     (``nistbench.sim.sensors``), the scene and grasp poses unknown to the policy (``SceneConfig``), the
     compliant grasp that slips (``GraspConfig``) and the appearance (``nistbench.sim.appearance``), their parameters from docs/simulator-v2-references.md, ROS's
     default JPEG quality (80) and seeds of its own (200000+). Not a published dataset."""
+    # the hole is yawed by up to 3 degrees, so Search rocks the tool by 4 at 2 Hz: the Lissajous sweep keeps the
+    # tip over the chamfer for about 0.3 s per pass (0.6 mm at 2 mm x 2 pi x 0.3 Hz), and a 0.5 s rocking period
+    # brings the part square within each pass
+    policy = dataclasses.replace(SimConfig().policy, search_yaw_amplitude_rad=math.radians(4.0),
+                                 search_yaw_freq_hz=2.0)
     sim = dataclasses.replace(SimConfig(), sensors=SensorsConfig(), scene=SceneConfig(), grasp=GraspConfig(),
-                              appearance=AppearanceConfig(), jpeg_quality=80)
+                              appearance=AppearanceConfig(), policy=policy, jpeg_quality=80)
     return DatasetDefinition(name="nist-sim-v2-preview", seed=200_000, sim=sim,
                              description="nist-sim-v1's tasks and policy with nist-sim-v2's sensor models (F/T, "
                                          "arm pose, camera), scene and grasp poses, compliant grasp and "

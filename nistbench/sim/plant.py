@@ -210,7 +210,8 @@ class Plant:
             self._set_gains(cmd.gains)
         d = self.data
         d.ctrl[0:3] = cmd.target
-        d.ctrl[3:6] = 0.0
+        d.ctrl[3:5] = 0.0
+        d.ctrl[5] = cmd.yaw
         d.ctrl[6:9] = cmd.force + self._kv * cmd.target_velocity
         d.ctrl[8] += self.spec.mass_kg * GRAVITY  # the payload model: the robot does not know it dropped the part
 

@@ -37,6 +37,8 @@ class PolicyConfig:
     search_phase_rad: float = 0.0  # (randomized per run)
     drop_threshold_m: float = 0.0005  # Search ends when the tip falls this far below the contact height
     search_limit_s: float = 25.0
+    search_yaw_amplitude_rad: float = 0.0  # nist-sim-v2: Search also rocks the tool about z (0: v1, no rocking)
+    search_yaw_freq_hz: float = 1.0
     insert_speed_mps: float = 0.0025
     insert_extra_m: float = 0.002  # Insert's target: the nominal depth plus this, below the contact height
     stall_speed_mps: float = 0.0005  # Insert ends when the tip has moved no faster than this on average ...
@@ -48,7 +50,12 @@ class PolicyConfig:
     insert_gains: Gains = field(default_factory=lambda: Gains(k_xy=600.0, k_z=1000.0))
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Every setting; without the yaw rocking's two when it is off, so a v1 policy's dictionary (in every v1
+        run's metadata) is what it always was."""
+        out = asdict(self)
+        if self.search_yaw_amplitude_rad == 0.0:
+            del out["search_yaw_amplitude_rad"], out["search_yaw_freq_hz"]
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> PolicyConfig:
@@ -76,6 +83,7 @@ class Command:
     target_velocity: np.ndarray  # xdot_d (m/s)
     force: np.ndarray  # F_ff (N)
     gains: Gains
+    yaw: float = 0.0  # the tool's orientation target about z (rad); roll and pitch targets are 0
 
 
 @dataclass
@@ -85,6 +93,7 @@ class Context:
     depth_m: float  # the task's nominal insertion depth
     contact_z: float | None = None
     approach_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(2))  # Prepare's x-y goal (a reset's)
+    yaw: float = 0.0  # the tool's yaw where Search ended (Insert keeps it)
 
 
 class Primitive:
@@ -216,11 +225,19 @@ class Search(Primitive):
         sx, sy = math.sin(w * s + phase), math.sin(r * w * s)
         return (a * sx, a * sy, da * sx + a * w * math.cos(w * s + phase), da * sy + a * r * w * math.cos(r * w * s))
 
+    @staticmethod
+    def rocking(config: PolicyConfig, s: float) -> float:
+        """The tool's yaw ``s`` seconds into the search: B sin(2 pi f_yaw s), so a hole yawed by less than B is
+        met square at some instant of every rocking period (nist-sim-v2; B = 0 in v1)."""
+        return config.search_yaw_amplitude_rad * math.sin(2 * math.pi * config.search_yaw_freq_hz * s)
+
     def command(self, obs):
         c = self.config
         x, y, vx, vy = self.pattern(c, obs.t - self.t0)
         target = np.array([x, y, self.context.contact_z])
-        return Command(target, np.array([vx, vy, 0.0]), np.array([0, 0, -c.press_force_n]), c.search_gains)
+        yaw = self.rocking(c, obs.t - self.t0)
+        self.context.yaw = yaw
+        return Command(target, np.array([vx, vy, 0.0]), np.array([0, 0, -c.press_force_n]), c.search_gains, yaw)
 
     def finished(self, obs):
         if obs.position[2] < self.context.contact_z - self.config.drop_threshold_m:
@@ -229,9 +246,11 @@ class Search(Primitive):
 
     def params(self):
         c = self.config
+        rocking = {"yaw_amplitude_rad": c.search_yaw_amplitude_rad, "yaw_frequency_hz": c.search_yaw_freq_hz} \
+            if c.search_yaw_amplitude_rad else {}
         return {**super().params(), "amplitude_m": c.search_amplitude_m, "growth_mps": c.search_growth_mps,
                 "frequency_hz": c.search_freq_hz, "ratio": c.search_ratio, "phase_rad": c.search_phase_rad,
-                "press_force_n": c.press_force_n, "drop_threshold_m": c.drop_threshold_m}
+                "press_force_n": c.press_force_n, "drop_threshold_m": c.drop_threshold_m, **rocking}
 
 
 class Insert(Primitive):
@@ -261,8 +280,11 @@ class Insert(Primitive):
         c = self.config
         z = self._z(obs.t)
         vz = -c.insert_speed_mps if z > self.bottom else 0.0
+        # nist-sim-v2: rock about the yaw where Search dropped, a quarter as wide, so a part that dropped into the
+        # chamfer a little off square finds the hole's yaw while it is pushed down
+        yaw = self.context.yaw + Search.rocking(c, obs.t - self.t0) / 4
         return Command(np.array([*self.xy, z]), np.array([0, 0, vz]), np.array([0, 0, -c.press_force_n]),
-                       c.insert_gains)
+                       c.insert_gains, yaw)
 
     def finished(self, obs):
         # Stalled: since the target reached the bottom, the tip has moved less than stall_speed * stall_s
