@@ -53,7 +53,7 @@ def main() -> None:
         ("recorded, 128 px, v2 sensor models", "file", True, v2),
         ("... + v2 scene and grasp poses", "file", True, {**v2, "scene": SceneConfig()}),
         ("... + v2 compliant grasp", "file", True, {**v2, "scene": SceneConfig(), "grasp": GraspConfig()}),
-        ("... + v2 appearance (nist-sim-v2-preview)", "file", True,
+        ("... + v2 appearance", "file", True,
          {**v2, "scene": SceneConfig(), "grasp": GraspConfig(), "appearance": AppearanceConfig()}),
     ]
     mujoco = gl.import_mujoco()  # chooses the headless GL backend before mujoco is imported
