@@ -460,18 +460,21 @@ def import_(
 
 
 @app.command(cls=_Command,
-             short_help="Write a dataset's kfold and leave-one-task-out splits.")
+             short_help="Write a dataset's kfold, leave-one-task-out and family splits.")
 def splits(
     dataset: Annotated[Path, typer.Argument(metavar="DATASET", help="Dataset folder.")],
-    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Folder for kfold.json and loto.json "
-                                                           "(default: labels/splits/<dataset>).")] = None,
+    out_dir: Annotated[Optional[Path], typer.Option("--out", help="Folder for kfold.json, loto.json and "
+                                                           "family.json (default: labels/splits/<dataset>).")]
+    = None,
     seed: Annotated[int, typer.Option(help="Seed of the stratified shuffles.")] = 0,
     overwrite: Annotated[bool, typer.Option("--overwrite", show_default=False,
                                             help="Replace existing split files.")] = False,
 ) -> None:
-    """Write the kfold and leave-one-task-out splits of a dataset's runs (runs are the unit)."""
+    """Write the kfold, leave-one-task-out and family splits of a dataset's runs (runs are the unit); family
+    only for a dataset with tasks of both groups (pegs and connectors), by the families its runs record."""
     from nistbench.bench import splits as sp
     from nistbench.dataset import Dataset
+    from nistbench.errors import DatasetError
 
     ds = Dataset.open(dataset)
     target = out_dir or Path("labels") / "splits" / ds.name
@@ -480,8 +483,13 @@ def splits(
         raise NistbenchError(f"{existing[0]} exists (published splits are not replaced silently); pass "
                              f"--overwrite to replace it")
     m = ds.manifest
-    made = {p: sp.make(p, m["run_id"].tolist(), m["task"].tolist(), seed=seed) for p in sp.PROTOCOLS}
-    for protocol, folds in made.items():  # both are built before either is written
+    ids, tasks = m["run_id"].tolist(), m["task"].tolist()
+    made = {p: sp.make(p, ids, tasks, seed=seed) for p in sp.PROTOCOLS if p != "family"}
+    try:  # a dataset of one group (or of tasks without a known family) has no family split, and needs none
+        made["family"] = sp.make("family", ids, tasks, seed=seed, families=sp.task_families(ds))
+    except DatasetError as exc:
+        out.print(f"no family split: {exc.message}")
+    for protocol, folds in made.items():  # all are built before any is written
         path = sp.write(target / f"{protocol}.json", ds.name, protocol, folds, seed=seed)
         out.print(f"wrote {path} ({len(folds)} folds)")
 
@@ -522,10 +530,12 @@ def fit(
 
 
 @app.command("eval", cls=_Command,
-             short_help="Benchmark every method: kfold or leave-one-task-out.")
+             short_help="Benchmark every method: kfold, leave one task or family out.")
 def eval_(
     dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")],
-    protocol: Annotated[str, typer.Option(help="kfold (5 folds over runs) or loto (leave one task out).")],
+    protocol: Annotated[str, typer.Option(help="kfold (5 folds over runs), loto (leave one task out) or "
+                                               "family (train on the pegs, test on the connectors, and the "
+                                               "reverse).")],
     methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: the paper's eight, "
                                                         "State-HF, Filter-HF).")] = None,
     jobs: Annotated[int, typer.Option(min=1, help="Folds (and the image embeddings of runs not cached yet) run in "
@@ -539,7 +549,7 @@ def eval_(
                                                                         "labels/splits/<dataset>/<protocol>.json).")]
     = None,
     backbone: Annotated[str, typer.Option(help="Image backbone: 'imagenet-mobilenetv2', 'nist-simclr' (not for "
-                                               "loto: it saw every task) or a checkpoint file.")]
+                                               "loto or family: it saw every task) or a checkpoint file.")]
     = "imagenet-mobilenetv2",
     seeds: Annotated[int, typer.Option(help="Training seeds per method and fold (random_state 0, 1, ...).")] = 3,
     rerun: Annotated[bool, typer.Option("--rerun", show_default=False, help="Redo finished cells too.")] = False,
@@ -581,7 +591,7 @@ def eval_(
              short_help="Data-efficiency curves: accuracy vs training runs per task.")
 def efficiency(
     dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder.")],
-    protocol: Annotated[str, typer.Option(help="kfold or loto.")],
+    protocol: Annotated[str, typer.Option(help="kfold, loto or family.")],
     sizes: Annotated[str, typer.Option(help="Training runs per task, comma-separated ('all': every run).")]
     = "1,2,4,8,all",
     methods: Annotated[Optional[str], typer.Option(help="Comma-separated methods (default: Pred, State, Filter "
@@ -803,6 +813,35 @@ def labels_from_truth(
     out.print(f"wrote {len(written)} label file(s) to {labelset.folder}")
 
 
+@labels_app.command("simulate", cls=_Command,
+                    short_help="Write a simulated annotator's label set from the ground truth.")
+def labels_simulate(
+    dataset: Annotated[Path, typer.Argument(metavar="DATASET",
+                                            help="A simulated dataset folder (its runs carry ground truth).")],
+    name: Annotated[str, typer.Option(help="Name of the label set (its annotator).")] = "sim-annotator",
+    seed: Annotated[int, typer.Option(help="The annotator: its bias, and with each run's id that run's noise.")]
+    = 0,
+    noise_scale: Annotated[float, typer.Option(help="Multiplies the boundary spreads and the bias (0: confusions "
+                                                    "only; 2.4 and 6: the spreads of BEOID and Breakfast).")]
+    = 1.0,
+    root: Annotated[Path, _ROOT] = Path("labels"),
+    overwrite: Annotated[bool, typer.Option("--overwrite", show_default=False,
+                                            help="Replace existing simulated files (kept as .bak); a person's "
+                                                 "labels are never replaced.")] = False,
+) -> None:
+    """Write a simulated annotator's labels of a simulated dataset: its ground truth with each boundary a
+    little off and a few states taken for their neighbours (docs/labeling.md, "A simulated annotator")."""
+    from nistbench.dataset import Dataset
+    from nistbench.labels.annotator import AnnotatorModel, simulate
+
+    model = AnnotatorModel(noise_scale=noise_scale)
+    ds = Dataset.open(dataset)
+    labelset = _labelset(root, dataset, name)
+    r = simulate(ds, labelset.folder, model, seed=seed, overwrite=overwrite, progress=True)
+    out.print(f"wrote {len(r.written)} label file(s) to {labelset.folder}: bias {r.bias_s:+.3f} s, {r.moved} of "
+              f"{r.boundaries} boundaries moved, {r.confused} of {r.truth_segments} segments confused")
+
+
 @labels_app.command("check", cls=_Command,
                     short_help="Every run labelled, no gaps, transitions the domain allows.")
 def labels_check(
@@ -836,9 +875,12 @@ def labels_agree(
     dataset: Annotated[Path, typer.Option("--dataset", help="Dataset folder the labels are for.")],
     root: Annotated[Path, _ROOT] = Path("labels"),
     domain: Annotated[str, typer.Option(help="Domain spec: a name or a YAML file.")] = "insertion",
+    tolerance: Annotated[float, typer.Option(help="Boundary F1: seconds within which a boundary of B matches one "
+                                                  "of A.")] = 0.5,
 ) -> None:
-    """Frame agreement, Cohen's kappa, per-state F1 and boundary offsets of B against A; both sets are checked
-    first (as by `labels check`, over the runs both label) and any problem is an error line, exit 2."""
+    """Frame agreement, Cohen's kappa, per-state F1, boundary offsets and boundary F1 of B against A; both sets
+    are checked first (as by `labels check`, over the runs both label) and any problem is an error line,
+    exit 2."""
     from nistbench.dataset import Dataset
     from nistbench.domain import load_domain
     from nistbench.labels.agreement import agreement
@@ -846,7 +888,8 @@ def labels_agree(
 
     ds = Dataset.open(dataset)
     try:
-        r = agreement(ds, _labelset(root, dataset, a), _labelset(root, dataset, b), load_domain(domain))
+        r = agreement(ds, _labelset(root, dataset, a), _labelset(root, dataset, b), load_domain(domain),
+                      tolerance_s=tolerance)
     except LabelProblems as exc:
         for line in exc.lines:
             _error("error:", line)
@@ -856,6 +899,9 @@ def labels_agree(
     out.print(f"boundaries: {r['boundaries']} ({r['unmatched']} unmatched), offset |b - a| median "
               f"{r['offset_median_s']:.2f} s, mean {r['offset_mean_s']:.2f} s, max {r['offset_max_s']:.2f} s; "
               f"signed median {r['offset_signed_median_s']:+.2f} s")
+    out.print(f"boundary F1 at {r['boundary_tolerance_s']:g} s: {r['boundary_f1']:.3f} (precision "
+              f"{r['boundary_precision']:.3f}, recall {r['boundary_recall']:.3f}; {r['boundaries_matched']} "
+              f"matched of {r['boundaries']} in A and {r['boundaries_b']} in B)")
     table = Table("state", "precision", "recall", "F1", "frames (A)")
     for state, m in r["per_state"].items():
         table.add_row(state, f"{m['precision']:.3f}", f"{m['recall']:.3f}", f"{m['f1']:.3f}", str(m["support"]))

@@ -162,7 +162,8 @@ def test_embedding_in_worker_processes_gives_the_same_bits_as_in_this_process(es
     import shutil
 
     from nistbench.dataset import Dataset, frames
-    from nistbench.estimation.embeddings import cache_path, embedding_columns, with_embeddings
+    from nistbench.estimation.embeddings import cache_path, with_embeddings
+    from nistbench.estimation.image_embedding import embedding_columns
 
     ds = estimation_split[0]
     here = with_embeddings(frames(ds), ds, views=1)  # cached by the fixture, embedded in one process

@@ -270,3 +270,25 @@ def test_paper_baselines_read_raw_windows_and_the_hf_variants_the_handcrafted_fe
         assert fitted[method].standardizers_["motion-force"].mean.shape == (16 * len(RAW_INPUTS),)
     for method in ("State-HF", "Filter-HF"):
         assert fitted[method].standardizers_["motion-force"].mean.shape == (len(NAMES),)
+
+
+@pytest.mark.parametrize("method", ["State", "Filter-HF"])
+def test_float32_training_inputs_give_the_bits_of_batches_cast_at_every_step(estimation_split, method, monkeypatch):
+    """The learned baselines' training inputs are standardized once into float32: a fit whose batches are cast
+    from the float64 inputs at every step (the reference, patched in) has the same weights, bit for bit."""
+    import torch
+
+    from nistbench.estimation import training
+
+    _, train, val, _ = estimation_split
+    fast = create(method, target="truth_state", epochs=2).fit(train, val)
+
+    def float64_inputs(self, modality, x):
+        s = self.standardizers_[modality]
+        return np.stack([s(a) for a in x]) if modality == "visual" else s(x)
+
+    monkeypatch.setattr(training.LearnedBaseline, "_training_inputs", float64_inputs)
+    slow = create(method, target="truth_state", epochs=2).fit(train, val)
+    assert fast.best_epoch_ == slow.best_epoch_
+    for a, b in zip(fast.model_state_.values(), slow.model_state_.values()):
+        assert torch.equal(a, b)

@@ -76,3 +76,10 @@ def test_nan_at_the_start_of_a_run_holds_values_and_tares_on_the_first_sample(ta
     # the tare comes from frame 3, the first force sample: force features match the clean run's up to the
     # difference of the two tares (both in free space)
     assert np.abs(features[5:, 2] - clean_features[5:, 2]).max() < 0.5
+
+
+def test_offline_beliefs_equal_the_tracker_stepped_over_whole_rows(table):
+    """Manual steps its tracker over the columns it reads: the same beliefs as over every column of each row."""
+    m = create("Manual").fit()
+    for _, run in list(table.groupby("run_id"))[:4]:
+        assert np.array_equal(m.predict_proba(run), Estimator.predict_proba(m, run))

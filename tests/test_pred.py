@@ -216,7 +216,7 @@ def test_fine_tuning_from_zero_weights_is_the_plain_logistic_regression(split, f
 
 def test_visual_heads_train_on_the_clean_and_every_augmented_view(split, domain):
     train, val, _ = split
-    from nistbench.estimation.embeddings import image_views
+    from nistbench.estimation.image_embedding import image_views
 
     views = image_views(train)
     assert views >= 1
@@ -230,3 +230,31 @@ def test_visual_heads_train_on_the_clean_and_every_augmented_view(split, domain)
             assert clean.n_train_[p.name] == specified
             assert augmented.n_train_[p.name] == (1 + views) * specified
     assert not np.allclose(augmented.classifiers_["visual"].w_, clean.classifiers_["visual"].w_)
+
+
+def test_predicates_specified_on_the_same_frames_share_one_standardization_with_the_same_bits():
+    """Consecutive predicates with one mask standardize the frames once: every predicate's weights equal, bit for
+    bit, those of its own scikit-learn pipeline fitted alone, and no two pipelines share a scaler."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    from nistbench.estimation.predicates import state_balanced_weights
+
+    rng = np.random.default_rng(4)
+    states = rng.integers(0, 4, size=400)
+    x = rng.normal(size=(400, 6)) + states[:, None] * np.array([0.5, -0.2, 0.1, 0.0, 0.3, 1.0])
+    table = np.array([[0, 1, np.nan], [1, 0, 0], [np.nan, 1, 1], [1, 1, 0]], dtype=float)  # masks: a, b == c
+    names = ["a", "b", "c"]
+    clf = PredicateClassifiers()._fit(x, states, table, names)
+    weight = state_balanced_weights(states, 4)
+    for j in range(3):
+        mask = ~np.isnan(table[states, j])
+        alone = make_pipeline(StandardScaler(), LogisticRegression(C=1.0, max_iter=2000))
+        alone.fit(x[mask], table[states[mask], j].astype(int), logisticregression__sample_weight=weight[mask])
+        scaler, lr = alone.named_steps.values()
+        coef = lr.coef_[0] / np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
+        assert np.array_equal(clf["w_"][j], coef) and clf["b_"][j] == lr.intercept_[0] - coef @ scaler.mean_
+        assert np.array_equal(clf["pipelines_"][j].decision_function(x), alone.decision_function(x))
+    scalers = [p.named_steps["standardscaler"] for p in clf["pipelines_"]]
+    assert len({id(s) for s in scalers}) == 3

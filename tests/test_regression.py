@@ -16,10 +16,14 @@ def test_ci_definition_file_and_splits_match_the_code():
 
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "datasets" / "nist-sim-ci.yaml"
     assert yaml.safe_load(path.read_text()) == ci_definition().to_dict()
+    from nistbench.sim.tasks import TASKS
+
     runs = ci_definition().runs()
+    families = {name: spec.family for name, spec in TASKS.items()}
     for protocol in sp.PROTOCOLS:
         published = sp.read(SPLITS / f"{protocol}.json")
-        assert published["folds"] == sp.make(protocol, [r for r, _, _ in runs], [t for _, t, _ in runs])
+        assert published["folds"] == sp.make(protocol, [r for r, _, _ in runs], [t for _, t, _ in runs],
+                                             families=families)
 
 
 @pytest.mark.slow

@@ -1,5 +1,5 @@
 """One eval cell: a method fitted on a fold's training runs with one seed and scored on its test runs, and its
-file (gzipped JSON named ``<method>__fold<k>[-task]__seed<s>``).
+file (gzipped JSON named ``<method>__fold<k>[-<held-out task or group>]__seed<s>``).
 
 A cell holds its ``key`` (``plan.cell_key``: everything its result depends on, including the digest of this
 module's code and the method's), so a rerun keeps a finished cell whose key is unchanged and redoes the rest. The
@@ -27,9 +27,10 @@ if TYPE_CHECKING:
 
 
 def fold_label(fold: dict) -> str:
-    """A fold's name: ``fold<k>``, with the held-out task under leave-one-task-out (whose folds are numbered
-    within each task)."""
-    return f"fold{fold['fold']:02d}" + (f"-{fold['task']}" if "task" in fold else "")
+    """A fold's name: ``fold<k>``, with the held-out task under leave-one-task-out or the held-out group under
+    ``family`` (whose folds are numbered within what they hold out)."""
+    held = fold.get("task", fold.get("group"))
+    return f"fold{fold['fold']:02d}" + (f"-{held}" if held is not None else "")
 
 
 def cell_name(method: str, fold: dict, seed: int) -> str:
@@ -87,18 +88,20 @@ def fold_frames(table: pd.DataFrame, fold: dict) -> tuple[pd.DataFrame, pd.DataF
     return train, val, table[table.run_id.isin(fold["test"])]
 
 
-def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, seed: int | None = None) -> dict:
+def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, seed: int | None = None, *,
+             frames: tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame] | None = None) -> dict:
     """Fit ``method`` (``random_state`` = ``seed``, default ``config.seed``) on the fold's training/validation
     runs and estimate its test runs: per run, the true and estimated state indices, the log belief of the true
     state and the belief of the estimate (``conf``), the frame times, and for methods with predicate
-    classifiers their binary outputs (``predicates``, 1 where the logit is positive)."""
+    classifiers their binary outputs (``predicates``, 1 where the logit is positive). ``frames``: the fold's
+    ``fold_frames(table, fold)``, when the caller has them (estimators read their frames, never change them)."""
     from nistbench.domain import load_domain
     from nistbench.estimation.base import create
 
     seed = config.seed if seed is None else seed
     est = create(method, **constructor(method, config, seed))
     domain = load_domain(est.domain)  # the states the beliefs are over
-    train, val, test = fold_frames(table, fold)
+    train, val, test = fold_frames(table, fold) if frames is None else frames
     t0 = time.perf_counter()
     est.fit(train, val)
     fit_s = time.perf_counter() - t0
@@ -117,6 +120,8 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, s
             runs[str(run_id)]["predicates"] = (est.predicate_logits(run) > 0).astype(int).T.tolist()  # (P, T)
     cell = {"method": method, "fold": fold["fold"], "task": fold.get("task"), "seed": seed,
             "fit_s": round(fit_s, 3), "predict_s": round(time.perf_counter() - t0, 3), "runs": runs}
+    if "group" in fold:  # the held-out group under ``family``
+        cell["group"] = fold["group"]
     if hasattr(est, "predicate_logits"):
         cell["predicate_names"] = est.predicate_names_
     for attr in ("transform_", "outlier_", "temperature_", "best_epoch_"):  # what the method chose on validation runs
@@ -127,9 +132,10 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, s
 
 def run_fold(table: pd.DataFrame, fold: dict, cells: list[tuple[int, str, str]], config: EvalConfig,
              cells_dir: str) -> int:
-    """A fold's cells ((seed, method, key) in seed order), one after the other; each is written as soon as it
-    is done, so a failure later in the fold keeps the cells before it."""
+    """A fold's cells ((seed, method, key) in seed order), one after the other, on one split of its frames;
+    each is written as soon as it is done, so a failure later in the fold keeps the cells before it."""
+    frames = fold_frames(table, fold)
     for seed, m, key in cells:
         write_cell(Path(cells_dir) / f"{cell_name(m, fold, seed)}.json.gz",
-                   {"key": key, **run_cell(table, m, fold, config, seed)})
+                   {"key": key, **run_cell(table, m, fold, config, seed, frames=frames)})
     return len(cells)

@@ -109,9 +109,8 @@ def subsample_training(folds: list[dict], tasks: dict[str, str], per_task: int |
         kept = []
         for task, runs in sorted(by_task.items()):
             if len(runs) < per_task:
-                where = f"fold {fold['fold']}" + (f" (held-out task {fold['task']})" if "task" in fold else "")
-                raise EvalError(f"{where}: task {task} has {len(runs)} training run(s), fewer than the "
-                                f"{per_task} per task asked for")
+                raise EvalError(f"{sp.fold_name(fold)}: task {task} has {len(runs)} training run(s), fewer than "
+                                f"the {per_task} per task asked for")
             seed = int.from_bytes(hashlib.sha256(f"{fold['fold']}|{task}".encode()).digest()[:8], "little")
             kept += [runs[i] for i in np.random.default_rng(seed).permutation(len(runs))[:per_task]]
         out.append({**fold, "train": sorted(kept)})
@@ -146,12 +145,14 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
     if split["protocol"] != config.protocol:
         raise EvalError(f"{path} is a {split['protocol']} split, not {config.protocol}")
     sp.check_matches(split, ds.run_ids, path=path)
-    split["folds"] = subsample_training(split["folds"], dict(zip(ds.manifest["run_id"], ds.manifest["task"])),
-                                        config.train_runs)
+    run_tasks = dict(zip(ds.manifest["run_id"], ds.manifest["task"]))
+    if config.protocol == "family":
+        sp.check_groups(split, run_tasks, sp.task_families(ds), path=path)
+    split["folds"] = subsample_training(split["folds"], run_tasks, config.train_runs)
     table = labelled_frames(ds, config.labels, annotator_root=Path(config.labels_root), progress=progress)
     missing = _check_folds(table, split["folds"], allow_missing=config.train_runs is not None)
     backbone = load_backbone(config.backbone)
-    _check_pretraining(backbone, config, split["folds"])
+    _check_pretraining(backbone, config, split["folds"], run_tasks)
     if any("visual" in getattr(REGISTRY[m], "modalities", ()) for m in config.methods):  # image methods only
         table = with_embeddings(table, ds, backbone=config.backbone, views=config.views, progress=progress,
                                 jobs=jobs, engine=engine)
@@ -168,12 +169,13 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
     return Prepared(config, table, split["folds"], keys, {**resolved, "keys": keys, "folds": split["folds"]})
 
 
-def _check_pretraining(backbone, config: EvalConfig, folds: list[dict]) -> None:
-    """Under leave-one-task-out, no stage may see a held-out task's data, labelled or not: a backbone pretrained
-    on images of a held-out task is refused."""
+def _check_pretraining(backbone, config: EvalConfig, folds: list[dict], run_tasks: dict[str, str]) -> None:
+    """Under a protocol that holds tasks out (loto: a task; family: a group's tasks), no stage may see a held-out
+    task's data, labelled or not: a backbone pretrained on images of a task some fold tests on is refused."""
     from nistbench.estimation.backbone import pretraining_tasks
 
-    held = sorted({f["task"] for f in folds if "task" in f} & set(pretraining_tasks(backbone)))
+    tested = {run_tasks[r] for f in folds if sp.held_out(f) for r in f["test"]}
+    held = sorted(tested & set(pretraining_tasks(backbone)))
     if held:
         raise EvalError(f"backbone {config.backbone!r} was pretrained on images of {', '.join(held)}, which "
                         f"{config.protocol} holds out (no stage may see a held-out task's data); use --backbone "
@@ -209,9 +211,8 @@ def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool 
         if missing and allow_missing:
             found[fold["fold"]] = missing
         elif missing:
-            where = f"fold {fold['fold']}" + (f" (held-out task {fold['task']})" if "task" in fold else "")
-            raise EvalError(f"{where}: state(s) {', '.join(missing)} have no training frame; the learned methods "
-                            f"cannot estimate them (record or label more runs, or change the split)")
+            raise EvalError(f"{sp.fold_name(fold)}: state(s) {', '.join(missing)} have no training frame; the "
+                            f"learned methods cannot estimate them (record or label more runs, or change the split)")
     return found
 
 

@@ -7,12 +7,14 @@ missed (``missed``), the mean NLL of the true state (``nll``) and the expected c
 over seeds of the folds' mean (``<metric>_seed_std``: how much retraining with another seed moves the headline
 number). Pooled over the test frames of every fold and seed: accuracy and mean F1, with a bootstrap 95%
 interval (``bootstrap_units``: kfold resamples test runs; loto resamples tasks, then runs within each drawn
-task, because the task is the unit of generalization; a drawn run brings its frames from every fold and seed
-that tested it). Paired differences from Pred use the same resamples for both methods. Written beside the
-cells:
+task, because the task is the unit of generalization; family does the same within each held-out group, so every
+resample holds both groups' share of tasks; a drawn run brings its frames from every fold and seed that tested
+it). Paired differences from Pred use the same resamples for both methods. Written beside the cells:
 
 * ``results.csv`` / ``results.json``: tidy, one row per method x fold x seed x metric;
 * ``summary.md`` / ``summary.csv``: method x metrics (mean ± std, interval);
+* under ``family``, ``per_group.csv`` (and a section of ``summary.md``): per method and held-out group, accuracy
+  and mean F1 over the group's folds and pooled with the group's interval (``group_table``);
 * ``paired.csv``: each method's pooled accuracy and mean F1 minus Pred's, the 95% interval of the difference,
   its two-sided bootstrap p-value and whether the interval excludes 0;
 * ``predicates.csv`` / ``.md``: per method with predicate classifiers, each predicate's accuracy, precision and
@@ -59,7 +61,10 @@ METRICS = ("accuracy", "mean_f1", "latency_s", "missed", "nll", "ece")
 LABELS = {"accuracy": "accuracy", "mean_f1": "mean F1", "latency_s": "latency s", "missed": "missed",
           "nll": "NLL", "ece": "ECE", "fit_s": "fit s"}
 REFERENCE = "Pred"  # the method the paired differences are taken from
-PROTOCOL_TITLES = {"kfold": "offline (5-fold)", "loto": "generalization (leave one task out)"}
+PROTOCOL_TITLES = {"kfold": "offline (5-fold)", "loto": "generalization (leave one task out)",
+                   "family": "generalization (leave one family out: pegs, connectors)"}
+BOOTSTRAP_UNITS = {"kfold": "test runs", "loto": "tasks, then runs within each task",
+                   "family": "within each held-out group its tasks, then runs within each task"}
 
 
 def read_cells(paths: list[Path]) -> list[dict]:
@@ -95,9 +100,43 @@ def run_confusions(cells: list[dict], n_states: int) -> dict[str, np.ndarray]:
     return by_run
 
 
-def bootstrap_units(run_tasks: dict[str, str], *, by_task: bool, n_boot: int = 1000, seed: int = 0) -> list:
-    """``n_boot`` resamples of the test runs (``metrics.bootstrap_resamples``); ``by_task``: tasks, then runs."""
-    return bootstrap_resamples(run_tasks, by_group=by_task, n_boot=n_boot, seed=seed)
+def bootstrap_units(run_tasks: dict[str, str], *, by_task: bool, strata: dict[str, str] | None = None,
+                    n_boot: int = 1000, seed: int = 0) -> list:
+    """``n_boot`` resamples of the test runs (``metrics.bootstrap_resamples``); ``by_task``: tasks, then runs.
+    ``strata`` (run -> stratum: the held-out group under family): each stratum resampled on its own
+    (``stratum_resamples``) and resample i the union of every stratum's resample i."""
+    if strata is None:
+        return bootstrap_resamples(run_tasks, by_group=by_task, n_boot=n_boot, seed=seed)
+    return _joined(stratum_resamples(run_tasks, strata, by_task=by_task, n_boot=n_boot, seed=seed), n_boot)
+
+
+def _joined(parts: dict[str, list], n_boot: int) -> list:
+    """Resample i of each stratum, joined into one resample of every stratum's runs."""
+    return [[r for p in parts.values() for r in p[i]] for i in range(n_boot)]
+
+
+def stratum_resamples(run_tasks: dict[str, str], strata: dict[str, str], *, by_task: bool, n_boot: int = 1000,
+                      seed: int = 0) -> dict[str, list]:
+    """Per stratum (sorted), ``n_boot`` resamples of its runs (``by_task``: its tasks, then runs); the k-th
+    stratum draws with the seed ``SeedSequence([seed, k])``, so the strata's draws are independent."""
+    out = {}
+    for k, stratum in enumerate(sorted(set(strata.values()))):
+        runs = {r: t for r, t in run_tasks.items() if strata[r] == stratum}
+        out[stratum] = bootstrap_resamples(runs, by_group=by_task, n_boot=n_boot,
+                                           seed=int(np.random.SeedSequence([seed, k]).generate_state(1)[0]))
+    return out
+
+
+def protocol_resamples(cells: list[dict], protocol: str, *, n_boot: int = 1000,
+                       seed: int = 0) -> tuple[list, dict[str, list]]:
+    """The bootstrap resamples of a protocol's test runs (kfold: runs; loto: tasks, then runs; family: that
+    within each held-out group), and under family each group's own resamples (empty otherwise)."""
+    run_tasks = {r: x["task"] for c in cells for r, x in c["runs"].items()}
+    if protocol != "family":
+        return bootstrap_units(run_tasks, by_task=protocol == "loto", n_boot=n_boot, seed=seed), {}
+    groups = stratum_resamples(run_tasks, {r: c["group"] for c in cells for r in c["runs"]}, by_task=True,
+                               n_boot=n_boot, seed=seed)
+    return _joined(groups, n_boot), groups
 
 
 def resampled_scores(by_run: dict[str, np.ndarray], resamples: list) -> tuple[np.ndarray, np.ndarray]:
@@ -162,9 +201,9 @@ def predicate_scores(cells: list[dict], value_table: np.ndarray, names: list[str
             keep = ~np.isnan(truth)
             t, o = truth[keep].astype(int), out[keep]
             tp = int(((t == 1) & (o == 1)).sum())
-            rows.append({"method": c["method"], "fold": c["fold"], "task": c["task"], "seed": c.get("seed", 0),
-                         "predicate": name, "tp": tp, "fp": int(((t == 0) & (o == 1)).sum()),
-                         "fn": int(((t == 1) & (o == 0)).sum()), "tn": int(((t == 0) & (o == 0)).sum())})
+            rows.append({"method": c["method"], **cell_fold(c), "seed": c.get("seed", 0), "predicate": name,
+                         "tp": tp, "fp": int(((t == 0) & (o == 1)).sum()), "fn": int(((t == 1) & (o == 0)).sum()),
+                         "tn": int(((t == 0) & (o == 0)).sum())})
     return pd.DataFrame(rows)
 
 
@@ -181,41 +220,29 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
 
     domain = load_domain()
     states = domain.state_names
-    by_task = resolved["protocol"] == "loto"
     cells = read_cells([p for p in cell_paths if p.exists()])
     methods = [m for m in resolved["methods"] if any(c["method"] == m for c in cells)]
     cells_by_method = {m: [c for c in cells if c["method"] == m] for m in methods}
     # one set of bootstrap resamples of the test runs for every method's interval and the paired differences
-    resamples = bootstrap_units({r: x["task"] for c in cells for r, x in c["runs"].items()}, by_task=by_task)
-    rows, per_state, confusion, summary, state_rows, reliability = [], {}, {}, [], [], {}
+    resamples, group_resamples = protocol_resamples(cells, resolved["protocol"])
+    rows, per_state, confusion, summary, state_rows, reliability, groups = [], {}, {}, [], [], {}, []
     for m, mc in cells_by_method.items():
         scored = [cell_scores(c, states) for c in mc]
         for c, s in zip(mc, scored):
             for metric in (*METRICS, "fit_s"):
-                rows.append({"method": m, "fold": c["fold"], "task": c["task"], "seed": c.get("seed", 0),
-                             "metric": metric, "value": s[metric]})
+                rows.append({"method": m, **cell_fold(c), "seed": c.get("seed", 0), "metric": metric,
+                             "value": s[metric]})
         per_state[m] = pd.DataFrame([s["per_state_f1"] for s in scored]).reindex(columns=states).mean()
         for c, sc in zip(mc, scored):
             for state, v in sc["per_state"].items():
-                state_rows.append({"method": m, "fold": c["fold"], "task": c["task"], "seed": c.get("seed", 0),
-                                   "state": state, **v})
+                state_rows.append({"method": m, **cell_fold(c), "seed": c.get("seed", 0), "state": state, **v})
+        groups += group_table(m, mc, scored, group_resamples, len(states))
         confusion[m] = sum(s["confusion"] for s in scored)
         y_true, y_pred, conf = (np.concatenate([r[k] for c in mc for r in c["runs"].values()])
                                 for k in ("true", "pred", "conf"))
         reliability[m] = calibration(conf, y_true == y_pred)
         ci = bootstrap(mc, len(states), resamples=resamples)
-        # a fold is (fold, held-out task): loto numbers its folds 0-2 within each task
-        per_cell = pd.DataFrame([{"fold": f"{c['fold']}-{c['task']}", "seed": c.get("seed", 0),
-                                  **{k: s[k] for k in (*METRICS, "fit_s")}} for c, s in zip(mc, scored)])
-        entry = {"method": m, "folds": per_cell["fold"].nunique(), "seeds": per_cell["seed"].nunique()}
-        by_fold = per_cell.groupby("fold").mean(numeric_only=True)  # a fold's score: the mean over its seeds
-        by_seed = per_cell.groupby("seed").mean(numeric_only=True)  # a seed's headline: the mean over folds
-        for metric in (*METRICS, "fit_s"):
-            v = by_fold[metric].to_numpy(float)
-            finite = np.isfinite(v).any()
-            entry[f"{metric}_mean"] = float(np.nanmean(v)) if finite else float("nan")
-            entry[f"{metric}_std"] = float(np.nanstd(v)) if finite else float("nan")
-            entry[f"{metric}_seed_std"] = float(np.nanstd(by_seed[metric])) if finite else float("nan")
+        entry = {"method": m, **fold_statistics(mc, scored, (*METRICS, "fit_s"))}
         pooled = pooled_scores(confusion[m][None])
         for metric, value in zip(("accuracy", "mean_f1"), pooled):
             entry[f"{metric}_pooled"] = float(value[0])
@@ -230,7 +257,10 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
     write_atomic(out / "results.json", tidy.to_json(orient="records", indent=1))
     write_atomic(out / "summary.csv", summ.to_csv(index=False))
     write_atomic(out / "paired.csv", pairs.to_csv(index=False))
-    write_atomic(out / "summary.md", summarymarkdown_table(summ, resolved, pairs))
+    groups = pd.DataFrame(groups)
+    if len(groups):
+        write_atomic(out / "per_group.csv", groups.to_csv(index=False))
+    write_atomic(out / "summary.md", summarymarkdown_table(summ, resolved, pairs, groups))
     ps = pd.DataFrame(per_state).T.reindex(methods)
     write_atomic(out / "per_state_f1.csv", ps.to_csv(index_label="method"))
     write_atomic(out / "per_state_f1.md", markdown_table(ps.reset_index(names="method"), floatfmt=".3f"))
@@ -244,7 +274,54 @@ def write_report(out: Path, resolved: dict, cell_paths: list[Path]) -> dict:
         write_atomic(out / "confusion" / f"{m}.csv",
                      pd.DataFrame(confusion[m], index=states, columns=states).to_csv(index_label="true \\ estimate"))
     _plots(out, summ, confusion, states, resolved, reliability)
-    return {"summary": summ, "per_state": ps, "paired": pairs, "predicates": preds}
+    return {"summary": summ, "per_state": ps, "paired": pairs, "predicates": preds, "groups": groups}
+
+
+def cell_fold(cell: dict) -> dict:
+    """A cell's fold columns in the tables: its fold and held-out task (None except under loto), and under family
+    its held-out group."""
+    return {"fold": cell["fold"], "task": cell["task"], **({"group": cell["group"]} if "group" in cell else {})}
+
+
+def fold_statistics(cells: list[dict], scored: list[dict], metrics) -> dict:
+    """The folds and seeds of cells of one method, and per metric the mean and std over folds of the fold
+    scores (a fold's score is the mean over its seeds; a fold is (fold, held-out task or group), as loto and
+    family number their folds 0-2 within what they hold out) and the std over seeds of the mean over folds."""
+    per_cell = pd.DataFrame([{"fold": f"{c['fold']}-{c.get('group', c['task'])}", "seed": c.get("seed", 0),
+                              **{k: s[k] for k in metrics}} for c, s in zip(cells, scored)])
+    entry = {"folds": per_cell["fold"].nunique(), "seeds": per_cell["seed"].nunique()}
+    by_fold = per_cell.groupby("fold").mean(numeric_only=True)  # a fold's score: the mean over its seeds
+    by_seed = per_cell.groupby("seed").mean(numeric_only=True)  # a seed's headline: the mean over folds
+    for metric in metrics:
+        v = by_fold[metric].to_numpy(float)
+        finite = np.isfinite(v).any()
+        entry[f"{metric}_mean"] = float(np.nanmean(v)) if finite else float("nan")
+        entry[f"{metric}_std"] = float(np.nanstd(v)) if finite else float("nan")
+        entry[f"{metric}_seed_std"] = float(np.nanstd(by_seed[metric])) if finite else float("nan")
+    return entry
+
+
+def group_table(method: str, cells: list[dict], scored: list[dict], group_resamples: dict[str, list],
+                n_states: int) -> list[dict]:
+    """Under family, one row per held-out group of ``method``'s cells (``scored``: their ``cell_scores``): the
+    group's folds, accuracy and mean F1 as mean and std over its folds (``fold_statistics``), and pooled over
+    its test frames with the 95% interval of the group's own resamples (its tasks, then runs)."""
+    rows = []
+    for group, resamples in group_resamples.items():
+        pick = [k for k, c in enumerate(cells) if c.get("group") == group]
+        if not pick:
+            continue
+        stats = fold_statistics([cells[k] for k in pick], [scored[k] for k in pick], ("accuracy", "mean_f1"))
+        row = {"method": method, "group": group, "folds": stats["folds"], "seeds": stats["seeds"],
+               **{f"{m}_{x}": stats[f"{m}_{x}"] for m in ("accuracy", "mean_f1") for x in ("mean", "std")}}
+        by_run = run_confusions([cells[k] for k in pick], n_states)
+        point = pooled_scores(sum(by_run.values())[None])
+        boot = resampled_scores(by_run, resamples)
+        for j, metric in enumerate(("accuracy", "mean_f1")):
+            row[f"{metric}_pooled"] = float(point[j][0])
+            row[f"{metric}_ci_low"], row[f"{metric}_ci_high"] = (float(x) for x in percentile_interval(boot[j]))
+        rows.append(row)
+    return rows
 
 
 def predicatesmarkdown_table(preds: pd.DataFrame, resolved: dict) -> str:
@@ -264,9 +341,10 @@ def predicatesmarkdown_table(preds: pd.DataFrame, resolved: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def summarymarkdown_table(summ: pd.DataFrame, resolved: dict, pairs: pd.DataFrame | None = None) -> str:
+def summarymarkdown_table(summ: pd.DataFrame, resolved: dict, pairs: pd.DataFrame | None = None,
+                          groups: pd.DataFrame | None = None) -> str:
     title = PROTOCOL_TITLES.get(resolved["protocol"], resolved["protocol"])
-    unit = "tasks, then runs within each task" if resolved["protocol"] == "loto" else "test runs"
+    unit = BOOTSTRAP_UNITS.get(resolved["protocol"], "test runs")
     seeds = int(summ["seeds"].max()) if "seeds" in summ and len(summ) else 1
     lines = [f"# {resolved['dataset_name']}: {title}", "",
              f"{len(resolved['folds'])} folds x {seeds} training seed(s); labels `{resolved['labels']}`; backbone "
@@ -298,6 +376,18 @@ def summarymarkdown_table(summ: pd.DataFrame, resolved: dict, pairs: pd.DataFram
                 text = f"{r.difference:+.3f} [{r.ci_low:+.3f}, {r.ci_high:+.3f}]"
                 cells += [f"**{text}**" if r.significant else text, f"{r.p_value:.3f}"]
             lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    if groups is not None and len(groups):
+        lines += ["", "## Per held-out group", "",
+                  ("Each group's folds test on all its runs after training on the other group's. Mean ± std over "
+                   "the group's folds (a fold's score is the mean over its seeds); then the group's test frames "
+                   "pooled, with the 95% bootstrap interval (resampling the group's tasks, then runs within each "
+                   "task)."), "",
+                  "| method | held-out group | folds | accuracy | mean F1 |", "|---|---|---:|---|---|"]
+        for r in groups.itertuples():
+            lines.append(f"| {r.method} | {r.group} | {r.folds} | {r.accuracy_mean:.3f} ± {r.accuracy_std:.3f}; "
+                         f"{r.accuracy_pooled:.3f} [{r.accuracy_ci_low:.3f}, {r.accuracy_ci_high:.3f}] | "
+                         f"{r.mean_f1_mean:.3f} ± {r.mean_f1_std:.3f}; {r.mean_f1_pooled:.3f} "
+                         f"[{r.mean_f1_ci_low:.3f}, {r.mean_f1_ci_high:.3f}] |")
     return "\n".join(lines) + "\n"
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nistbench.estimation.base import EstimatorError
+from nistbench.estimation.errors import EstimatorError
 
 FORMAT = "nistbench-backbone/1"
 SHIPPED = {"nist-simclr": Path(__file__).parent / "weights" / "nist-simclr.pt"}

@@ -37,15 +37,11 @@ from sklearn.base import BaseEstimator
 
 from nistbench.atomic import write_atomic
 from nistbench.domain import Domain, load_domain
-from nistbench.errors import NistbenchError
+from nistbench.estimation.errors import EstimatorError
 
 REGISTRY: dict[str, type[Estimator]] = {}
 SAVE_FORMAT = 2  # the layout of a saved estimator's file (1: a pickle, no longer read; 2: nistbench.estimation.persist)
 MODEL_SUFFIX = ".nbm"  # the file name ending of a saved estimator
-
-
-class EstimatorError(NistbenchError):
-    """An estimator cannot fit or predict on the frames it was given, or a saved estimator does not load."""
 
 
 class NotFittedError(EstimatorError, sklearn.exceptions.NotFittedError):

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from nistbench import store
+from nistbench.dataset.frames import SIGNALS
 from nistbench.estimation.base import EstimatorError
 
 NAMES = ("fx", "fy", "fz", "force_norm", "torque_norm", "vz", "lateral_speed", "drop_since_contact",
@@ -115,8 +116,7 @@ def table_features(frames: pd.DataFrame, **params) -> tuple[np.ndarray, pd.DataF
 
 # --- raw motion/force windows: the learned baselines' input ------------------------------------------------------
 
-RAW_SIGNALS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "wx_radps", "wy_radps", "wz_radps",
-               "fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")
+RAW_SIGNALS = SIGNALS["pose"] + SIGNALS["twist"] + SIGNALS["wrench"]  # every recorded component, as the table has it
 RAW_INPUTS = tuple(f"{s}_{stat}" for s in RAW_SIGNALS for stat in ("mean", "min", "max"))
 HISTORY = 16  # frames in a raw window: 1.6 s at the camera's 10 Hz, half a Lissajous search period (0.3 Hz)
 
@@ -160,14 +160,14 @@ def run_raw_windows(run_frames: pd.DataFrame, *, history: int = HISTORY) -> np.n
     return x[np.maximum(lag, 0)].reshape(len(x), history * len(RAW_INPUTS))
 
 
-# --- image features: the frozen backbone's embedding (nistbench.estimation.embeddings) --------------------------
+# --- image features: the frozen backbone's embedding (nistbench.estimation.image_embedding) ---------------------
 
 MODALITIES = ("motion-force", "visual")  # the domain's predicate kinds, and the estimators' inputs
 
 
 def image_features(frames: pd.DataFrame, *, view: int = 0, fingerprint: str | None = None) -> np.ndarray:
     """(T, D) embeddings of the frames' images (``emb:*`` columns, or augmented view ``aug<view>:*``)."""
-    from nistbench.estimation.embeddings import embedding_columns, image_dim
+    from nistbench.estimation.image_embedding import embedding_columns, image_dim
 
     dim = image_dim(frames)
     if dim == 0:

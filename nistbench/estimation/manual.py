@@ -37,6 +37,8 @@ from nistbench.estimation.base import (
 from nistbench.sim.policy import PolicyConfig
 from nistbench.sim.tasks import TASKS
 
+FRAME_COLUMNS = ("fz_n_mean", "z_m", "action", "task")  # what a tracker's step reads of a frame
+
 
 @register
 class Manual(Estimator):
@@ -80,6 +82,14 @@ class Manual(Estimator):
         if not hasattr(self, "states_"):
             self.fit()
         return _ManualTracker(self)
+
+    def predict_proba(self, run_frames) -> np.ndarray:
+        """Beliefs of one run: the online tracker stepped over its frames, each given the values it reads
+        (``FRAME_COLUMNS``), not the table's hundreds of image columns."""
+        run = self._one_run(run_frames)
+        tracker = self.online()
+        rows = run[[c for c in FRAME_COLUMNS if c in run]].to_dict("records")
+        return np.array([tracker.step(row) for row in rows])
 
 
 class _ManualTracker(Tracker):

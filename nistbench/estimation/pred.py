@@ -43,9 +43,9 @@ from nistbench.estimation.base import (
     Tracker,
     register,
 )
-from nistbench.estimation.embeddings import image_views
 from nistbench.estimation.features import HISTORY, MODALITIES, MFFeatures, RawWindow, image_features, table_inputs
 from nistbench.estimation.filter import OnlineFilter, forward_filter, prior_from_counts, transition_from_counts
+from nistbench.estimation.image_embedding import image_views
 from nistbench.estimation.observation import TRANSFORMS, GMMObservationModel
 from nistbench.estimation.predicates import PredicateClassifiers
 

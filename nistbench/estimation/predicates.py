@@ -57,6 +57,9 @@ class PredicateClassifiers:
         weight = state_balanced_weights(states, table.shape[0])
         self.pipelines_, self.n_train_, self.constant_ = [], {}, []
         w, b = [], []
+        # the last mask's fitted scaler and standardized frames: consecutive predicates specified on the same frames
+        # (e.g. visual-inserted, -fully-inserted, -fallen) share them
+        standardized: tuple[bytes, StandardScaler, np.ndarray] | None = None
         for j, name in enumerate(names):
             target = table[states, j]
             mask = ~np.isnan(target)
@@ -70,9 +73,14 @@ class PredicateClassifiers:
                 self.n_train_[name] = int(mask.sum())
                 self.constant_.append(name)
                 continue
-            clf = make_pipeline(StandardScaler(), LogisticRegression(C=self.C, max_iter=self.max_iter))
-            clf.fit(x[mask], target[mask].astype(int), logisticregression__sample_weight=weight[mask])
-            scaler, lr = clf.named_steps.values()
+            if standardized is None or standardized[0] != mask.tobytes():
+                standardized = None  # frees the last one first
+                scaler = StandardScaler()
+                standardized = mask.tobytes(), scaler, scaler.fit_transform(x[mask])
+            _, scaler, z = standardized
+            lr = LogisticRegression(C=self.C, max_iter=self.max_iter)
+            lr.fit(z, target[mask].astype(int), sample_weight=weight[mask])  # as make_pipeline(scaler, lr).fit
+            clf = make_pipeline(copy.deepcopy(scaler), lr)
             scale = np.where(scaler.scale_ > 0, scaler.scale_, 1.0)
             coef = lr.coef_[0] / scale
             w.append(coef)

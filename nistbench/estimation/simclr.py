@@ -1,10 +1,10 @@
-"""SimCLR pretraining of the shipped image backbone (Chen et al. 2020), and the image augmentations.
+"""SimCLR pretraining of the shipped image backbone (Chen et al. 2020).
 
 The backbone (``nistbench.estimation.backbone.small_resnet``) is trained without labels on wrist-camera images
 of simulated runs whose seeds are disjoint from every benchmark dataset's (``PRETRAIN_DEFINITION``): two
-random views of each image (random resized crop, horizontal flip, colour distortion, random grayscale) go
-through the backbone and a projection MLP, and the NT-Xent loss pulls the two views of one image together and
-pushes the other 2N - 2 images of the batch away. The projection head is dropped afterwards.
+random views of each image (random resized crop, horizontal flip, colour distortion, random grayscale:
+``nistbench.estimation.augment``) go through the backbone and a projection MLP, and the NT-Xent loss pulls the
+two views of one image together and pushes the other 2N - 2 images of the batch away. The projection head is dropped afterwards.
 
 ``nistbench backbone pretrain`` records the pretraining runs (cached) and writes the weights file; with the
 defaults it reproduces ``nistbench/estimation/weights/nist-simclr.pt`` (same seeds; torch's CPU kernels make
@@ -13,13 +13,13 @@ the bytes machine-dependent, not the method).
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from nistbench.estimation.augment import apply_augmentation, draw_augmentation
 from nistbench.estimation.backbone import _torch, save_backbone, small_resnet
 from nistbench.progress import track
 
@@ -40,54 +40,6 @@ class SimCLRConfig:
     weight_decay: float = 1e-6
     temperature: float = 0.5
     seed: int = 0
-
-
-# --- augmentations (batched, on (N, 3, H, W) float tensors in [0, 1]) -----------------------------------------
-
-def draw_augmentation(n: int, generator, *, strength: float = 1.0, crop_scale: tuple[float, float] = (0.3, 1.0)):
-    """Random parameters of n augmentations (a dict of tensors), so a draw can be applied to many images."""
-    torch = _torch()
-
-    def u(lo, hi, size=(n,)):
-        return lo + (hi - lo) * torch.rand(size, generator=generator)
-
-    scale = u(*crop_scale)
-    log_ratio = u(math.log(3 / 4), math.log(4 / 3))
-    ratio = torch.exp(log_ratio)
-    w = torch.sqrt(scale * ratio).clamp(max=1.0)
-    h = torch.sqrt(scale / ratio).clamp(max=1.0)
-    s = 0.4 * strength
-    jitter = torch.rand(n, generator=generator) < 0.8
-    return {
-        "w": w, "h": h, "cx": u(-1, 1) * (1 - w), "cy": u(-1, 1) * (1 - h),
-        "flip": torch.rand(n, generator=generator) < 0.5,
-        "brightness": torch.where(jitter, u(1 - s, 1 + s), torch.ones(n)),
-        "contrast": torch.where(jitter, u(1 - s, 1 + s), torch.ones(n)),
-        "saturation": torch.where(jitter, u(1 - s, 1 + s), torch.ones(n)),
-        "gray": torch.rand(n, generator=generator) < 0.2 * strength,
-    }
-
-
-def apply_augmentation(x, params, out_px: int):
-    """Crop (bilinear resample to out_px), flip and colour-distort a batch; ``params`` of len N or 1 (one
-    augmentation for every image)."""
-    torch = _torch()
-    F = torch.nn.functional
-    n = x.shape[0]
-    p = {k: (v.expand(n) if v.shape[0] == 1 else v) for k, v in params.items()}
-    sx = torch.where(p["flip"], -p["w"], p["w"])
-    theta = torch.zeros(n, 2, 3)
-    theta[:, 0, 0], theta[:, 0, 2] = sx, p["cx"]
-    theta[:, 1, 1], theta[:, 1, 2] = p["h"], p["cy"]
-    grid = F.affine_grid(theta, (n, 3, out_px, out_px), align_corners=False)
-    y = F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
-    y = y * p["brightness"].view(n, 1, 1, 1)
-    mean = y.mean(dim=(1, 2, 3), keepdim=True)
-    y = (y - mean) * p["contrast"].view(n, 1, 1, 1) + mean
-    gray = (0.299 * y[:, 0:1] + 0.587 * y[:, 1:2] + 0.114 * y[:, 2:3])
-    y = (y - gray) * p["saturation"].view(n, 1, 1, 1) + gray
-    y = torch.where(p["gray"].view(n, 1, 1, 1), gray.expand_as(y), y)
-    return y.clamp(0.0, 1.0)
 
 
 def nt_xent(z1, z2, temperature: float):

@@ -35,9 +35,9 @@ from sklearn.metrics import f1_score
 
 from nistbench.domain import Domain
 from nistbench.estimation.base import Estimator
-from nistbench.estimation.embeddings import image_views
 from nistbench.estimation.encoders import Standardizer, mlp, seed_torch, torch_module, torch_threads
 from nistbench.estimation.features import image_features, table_inputs
+from nistbench.estimation.image_embedding import image_views
 from nistbench.estimation.pred import action_indices, backbone_fingerprint
 
 
@@ -67,7 +67,8 @@ class FrameSet:
     """The training or validation frames as the hooks read them: N frames in (run, frame) order."""
 
     table: pd.DataFrame
-    x: dict[str, np.ndarray]  # standardized inputs: (N, F); the training frames' visual (views, N, D), clean first
+    # standardized inputs, (N, F); the training frames' are float32 and their visual (views, N, D), clean first
+    x: dict[str, np.ndarray]
     y: np.ndarray  # (N,) target state indices
     domain: Domain
 
@@ -142,6 +143,17 @@ class LearnedBaseline(Estimator):
         """Each modality's standardized input (visual: the clean view)."""
         return {m: self.standardizers_[m](v[0] if m == "visual" else v) for m, v in x.items()}
 
+    def _training_inputs(self, modality: str, x) -> np.ndarray:
+        """A modality's standardized training inputs as the batches read them: float32, each value the float64
+        standardization rounded once, (N, F), or the visual views stacked (views, N, D)."""
+        standardize = self.standardizers_[modality]
+        if modality != "visual":
+            return standardize(x).astype(np.float32)
+        out = np.empty((len(x), *x[0].shape), np.float32)
+        for i, view in enumerate(x):
+            out[i] = standardize(view)
+        return out
+
     def _batch(self, x: dict[str, np.ndarray], idx: np.ndarray, rng: np.random.Generator) -> dict:
         """Each modality's float32 tensor of the training inputs at frame indices ``idx`` (B, ...): (B, ..., F).
         The visual input reads one view per sample (a row of ``idx``), drawn from ``rng``, the clean one
@@ -170,16 +182,14 @@ class LearnedBaseline(Estimator):
         self.image_dim_ = x["visual"][0].shape[1] if "visual" in x else 0
         if init is None:  # fine-tuning keeps the fitted standardizers
             self.standardizers_ = {m: Standardizer.fit(v[0] if m == "visual" else v) for m, v in x.items()}
-        z = {m: np.stack([self.standardizers_[m](a) for a in v]) if m == "visual" else self.standardizers_[m](v)
-             for m, v in x.items()}
-        train = FrameSet(ordered, z, y, domain)
+        train = FrameSet(ordered, {m: self._training_inputs(m, v) for m, v in x.items()}, y, domain)
         sample = self._sampler(train)
 
         torch = seed_torch(self.random_state)
         rng = np.random.default_rng(self.random_state)
         encoders = torch.nn.ModuleDict({
             module_key(m): mlp([v.shape[-1], self.hidden, self._encoding_dim()], final_relu=True)
-            for m, v in z.items()})
+            for m, v in train.x.items()})
         model = self._model(encoders, train, init)
         if init is not None:
             model.load_state_dict(init)
