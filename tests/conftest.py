@@ -135,3 +135,19 @@ def estimation_split(tmp_path_factory):
     t = with_embeddings(frames(ds), ds, views=1)
     k = t.run_id.astype(str).str[-1].astype(int)
     return ds, t[k == 0], t[k == 1], t[k == 2]
+
+
+@pytest.fixture
+def package(tmp_path, monkeypatch):
+    """A copy of the nistbench package that the code digests (``nistbench.store``) read instead of the installed
+    one, for tests that edit its sources."""
+    import shutil
+
+    from nistbench import store
+
+    copy = tmp_path / "nistbench"
+    shutil.copytree(store.PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(store, "PACKAGE", copy)
+    store._imports.cache_clear()
+    yield copy
+    store._imports.cache_clear()

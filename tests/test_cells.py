@@ -7,7 +7,6 @@ The digests are computed on a copy of the package (``store.PACKAGE`` pointed at 
 from __future__ import annotations
 
 import json
-import shutil
 
 import pandas as pd
 import pytest
@@ -29,17 +28,6 @@ PRODUCERS = ("bench/cells.py", "estimation/state.py", "estimation/histogram_filt
              "estimation/observation.py", "estimation/predicates.py", "estimation/backbone.py",
              "estimation/image_embedding.py", "estimation/augment.py", "estimation/manual.py",
              "dataset/frames.py", "recording/reader.py", "domain.py", "sim/policy.py", "domains/insertion.yaml")
-
-
-@pytest.fixture
-def package(tmp_path, monkeypatch):
-    """A copy of the nistbench package that the code digests read instead of the installed one."""
-    copy = tmp_path / "nistbench"
-    shutil.copytree(store.PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    monkeypatch.setattr(store, "PACKAGE", copy)
-    store._imports.cache_clear()
-    yield copy
-    store._imports.cache_clear()
 
 
 def _edit(path, text: str = "\n# an edit\n") -> None:

@@ -6,7 +6,6 @@ The digests are computed on a copy of the package (``store.PACKAGE`` pointed at 
 
 from __future__ import annotations
 
-import shutil
 from types import SimpleNamespace
 
 import pandas as pd
@@ -26,17 +25,6 @@ UNRELATED = ("sim/run.py", "sim/scene.py", "sim/dataset.py", "executors.py", "wo
 # what an embedding is computed by: the columns' module, the backbone, the augmentations, the decoder
 PRODUCERS = ("estimation/image_embedding.py", "estimation/backbone.py", "estimation/augment.py",
              "recording/jpeg.py")
-
-
-@pytest.fixture
-def package(tmp_path, monkeypatch):
-    """A copy of the nistbench package that the code digests read instead of the installed one."""
-    copy = tmp_path / "nistbench"
-    shutil.copytree(store.PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    monkeypatch.setattr(store, "PACKAGE", copy)
-    store._imports.cache_clear()
-    yield copy
-    store._imports.cache_clear()
 
 
 def _edit(path, text: str = "\n# an edit\n") -> None:
