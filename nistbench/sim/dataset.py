@@ -122,7 +122,8 @@ def preview_definition() -> DatasetDefinition:
     default JPEG quality (80) and seeds of its own (200000+). Not a published dataset."""
     # the hole is yawed by up to 3 degrees, so Search rocks the tool by 4 at 2 Hz: the Lissajous sweep keeps the
     # tip over the chamfer for about 0.3 s per pass (0.6 mm at 2 mm x 2 pi x 0.3 Hz), and a 0.5 s rocking period
-    # brings the part square within each pass
+    # brings the part square within each pass (2 Hz chosen over 1 Hz on task success, seeds 800000+:
+    # docs/simulator.md)
     policy = dataclasses.replace(SimConfig().policy, search_yaw_amplitude_rad=math.radians(4.0),
                                  search_yaw_freq_hz=2.0)
     sim = dataclasses.replace(SimConfig(), sensors=SensorsConfig(), scene=SceneConfig(), grasp=GraspConfig(),
