@@ -791,13 +791,13 @@ def _labelset(root: Path, dataset_path: Path, annotator: str):
     return LabelSet(root / dataset_path.resolve().name / annotator)
 
 
+_SIM_DATASET = typer.Argument(metavar="DATASET", help="A simulated dataset folder (its runs carry ground truth).")
 
 
 @labels_app.command("from-truth", cls=_Command,
                     short_help="Write a label set from a simulated dataset's ground truth.")
 def labels_from_truth(
-    dataset: Annotated[Path, typer.Argument(metavar="DATASET",
-                                            help="A simulated dataset folder (its runs carry ground truth).")],
+    dataset: Annotated[Path, _SIM_DATASET],
     annotator: Annotated[str, typer.Option(help="Name of the label set.")] = "truth",
     root: Annotated[Path, _ROOT] = Path("labels"),
     overwrite: Annotated[bool, typer.Option("--overwrite", show_default=False,
@@ -816,8 +816,7 @@ def labels_from_truth(
 @labels_app.command("simulate", cls=_Command,
                     short_help="Write a simulated annotator's label set from the ground truth.")
 def labels_simulate(
-    dataset: Annotated[Path, typer.Argument(metavar="DATASET",
-                                            help="A simulated dataset folder (its runs carry ground truth).")],
+    dataset: Annotated[Path, _SIM_DATASET],
     name: Annotated[str, typer.Option(help="Name of the label set (its annotator).")] = "sim-annotator",
     seed: Annotated[int, typer.Option(help="The annotator: its bias, and with each run's id that run's noise.")]
     = 0,

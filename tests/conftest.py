@@ -151,3 +151,27 @@ def package(tmp_path, monkeypatch):
     store._imports.cache_clear()
     yield copy
     store._imports.cache_clear()
+
+
+@pytest.fixture
+def rerendered(tmp_path):
+    """``rerender_copy(out)``: ``report.rerender`` on a copy of a finished eval folder's configuration, splits and
+    cells; returns its result and the files it wrote and ``out``'s (path -> bytes, the inputs left out)."""
+    import shutil
+
+    from nistbench.bench.report import rerender
+
+    inputs = ("cells", "config.json", "splits.json")
+
+    def written(folder):
+        return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+                if p.is_file() and p.relative_to(folder).parts[0] not in inputs}
+
+    def rerender_copy(out):
+        copy = tmp_path / "rerendered" / out.name  # the same name: a protocol-named folder puts summary.png beside it
+        shutil.copytree(out / "cells", copy / "cells")
+        for name in inputs[1:]:
+            shutil.copy2(out / name, copy / name)
+        return rerender(copy), written(copy), written(out)
+
+    return rerender_copy

@@ -259,29 +259,15 @@ def test_seeds_paired_differences_predicate_scores_and_calibration(bench, domain
     assert (out / "reliability.png").stat().st_size > 10_000
 
 
-def test_rerender_from_the_stored_cells_writes_what_eval_wrote(bench, tmp_path):
+def test_rerender_from_the_stored_cells_writes_what_eval_wrote(bench, rerendered):
     """``report.rerender`` on a copy of a finished folder's configuration, splits and cells (no dataset, nothing
     fitted) writes the tables and plots ``evaluate`` wrote, byte for byte: two seeds, predicate scores."""
-    import shutil
-
-    from nistbench.bench.report import rerender
-
     _, root = bench
     out = evaluate(_config(bench, "kfold", methods=("Pred", "Manual"), seeds=2, backbone="nist-simclr"),
                    out=root / "results" / "seeds")
-    copy = tmp_path / "seeds"
-    shutil.copytree(out / "cells", copy / "cells")
-    for name in ("config.json", "splits.json"):
-        shutil.copy2(out / name, copy / name)
-    result = rerender(copy)
-
-    def written(folder):
-        return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
-                if p.is_file() and p.relative_to(folder).parts[0] not in ("cells", "config.json", "splits.json")}
-
-    produced = written(copy)
+    result, produced, original = rerendered(out)
     assert {"results.csv", "summary.md", "predicates.csv", "paired.csv", "scores.png", "summary.png"} <= set(produced)
-    assert produced == written(out)
+    assert produced == original
     assert list(result["summary"]["method"]) == ["Pred", "Manual"]
 
 

@@ -160,21 +160,8 @@ def test_family_data_efficiency_through_the_cli(family_bench):
                                                                 if _group(t) != f["group"])
 
 
-def test_a_family_folder_rerenders_to_what_eval_wrote(family_bench, tmp_path):
-    import shutil
-
-    from nistbench.bench.report import rerender
-
+def test_a_family_folder_rerenders_to_what_eval_wrote(family_bench, rerendered):
     _, _, out, _ = family_bench
-    copy = tmp_path / "family"
-    shutil.copytree(out / "cells", copy / "cells")
-    for name in ("config.json", "splits.json"):
-        shutil.copy2(out / name, copy / name)
-    result = rerender(copy)
-
-    def written(folder):
-        return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
-                if p.is_file() and p.relative_to(folder).parts[0] not in ("cells", "config.json", "splits.json")}
-
-    assert "per_group.csv" in written(copy) and written(copy) == written(out)
+    result, produced, original = rerendered(out)
+    assert "per_group.csv" in produced and produced == original
     assert list(result["groups"]["group"]) == ["connector", "peg"] * len(METHODS)
