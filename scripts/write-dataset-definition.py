@@ -1,4 +1,4 @@
-"""Write benchmarks/datasets/nist-sim-v1.yaml, nist-sim-ci.yaml and nist-sim-v2-preview.yaml from the code's defaults (run after changing a
+"""Write benchmarks/datasets/nist-sim-v1.yaml, nist-sim-ci.yaml and nist-sim-v2.yaml from the code's defaults (run after changing a
 default on purpose; a changed default changes the dataset, so give it a new name). tests/test_sim_dataset.py and
 tests/test_regression.py check they agree."""
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import yaml
 
 from nistbench.bench.regression import ci_definition
-from nistbench.sim.dataset import DatasetDefinition, preview_definition
+from nistbench.sim.dataset import DatasetDefinition, v2_definition
 
 HEADER = """\
 # nist-sim-v1: the published simulated dataset. Regenerate it with
@@ -30,16 +30,16 @@ ci = path.parent / "nist-sim-ci.yaml"
 ci.write_text(CI_HEADER + yaml.safe_dump(ci_definition().to_dict(), sort_keys=False))
 print(f"wrote {ci}")
 
-PREVIEW_HEADER = """\
-# nist-sim-v2-preview: nist-sim-v1's tasks and policy with what nist-sim-v2 has so far: the sensor models (the
-# F/T sensor, the arm's pose, the camera: nistbench/sim/sensors.py), the board's tilt, the hole's yaw and the
-# part's pose in the gripper, unknown to the policy (SceneConfig in nistbench/sim/config.py), the compliant
+V2_HEADER = """\
+# nist-sim-v2: nist-sim-v1's tasks with what a real NIST board and the paper's hardware add: the sensor models
+# (the F/T sensor, the arm's pose, the camera: nistbench/sim/sensors.py), the board's tilt, the hole's yaw and
+# the part's pose in the gripper, unknown to the policy (SceneConfig in nistbench/sim/config.py), the compliant
 # grasp that slips (GraspConfig), the appearance (materials, lighting, camera error:
-# nistbench/sim/appearance.py) and the arm's dynamics (ArmConfig: the gripper's mass below the sensor, the
-# load model's error, the control latency), each parameter from the real-world references in
-# docs/simulator-v2-references.md, and seeds of its own. Not published.
-#   nistbench record --definition benchmarks/datasets/nist-sim-v2-preview.yaml --out data/nist-sim-v2-preview --jobs 2
+# nistbench/sim/appearance.py), the arm's dynamics and impedance (ArmConfig), the RJ45's latch (LatchConfig)
+# and the truth's rules at the mount's edge (TruthConfig, nistbench/sim/truth.py), each parameter from the
+# real-world references in docs/simulator-v2-references.md, and seeds of its own.
+#   nistbench record --definition benchmarks/datasets/nist-sim-v2.yaml --out data/nist-sim-v2 --jobs 2
 """
-preview = path.parent / "nist-sim-v2-preview.yaml"
-preview.write_text(PREVIEW_HEADER + yaml.safe_dump(preview_definition().to_dict(), sort_keys=False))
-print(f"wrote {preview}")
+v2 = path.parent / "nist-sim-v2.yaml"
+v2.write_text(V2_HEADER + yaml.safe_dump(v2_definition().to_dict(), sort_keys=False))
+print(f"wrote {v2}")

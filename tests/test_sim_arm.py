@@ -27,7 +27,9 @@ def plant():
 
 
 def _arm(error=0.0, latency=0, mass=1.0) -> ArmDraw:
-    return ArmDraw(gripper_mass_kg=mass, gripper_com_m=0.04, load_mass_error=error, latency_steps=latency)
+    return ArmDraw(gripper_mass_kg=mass, gripper_com_m=0.04, load_mass_error=error, latency_steps=latency,
+                   stiffness_scale=1.0, stiffness_limits_n_per_m=(300.0, 5000.0),
+                   rotational_stiffness_nm_per_rad=30.0, damping_ratio=1.0)
 
 
 def _hold(p: Plant, target, seconds: float) -> None:
@@ -111,6 +113,42 @@ def test_commands_act_in_order_within_a_tick(plant):
     finally:
         del plant.apply
     assert acted == [(3, 0.0), (5, 0.001), (7, 0.002)]  # issued at steps 0, 2, 4 (step 6's acts at 9)
+
+
+def test_the_impedance_is_the_iiwas_within_its_limits():
+    """Estimate 8: one log-uniform stiffness factor per run on every primitive's translational stiffness,
+    clipped to the controller's 300-5000 N/m; rotational stiffness and damping ratio uniform per run; the
+    run's policy carries them (draw_setup), the thresholds unchanged."""
+    from nistbench.sim.config import arm_policy, draw_setup
+
+    draws = [draw_arm(ArmConfig(), np.random.default_rng(s)) for s in range(400)]
+    scale = np.log([d.stiffness_scale for d in draws])
+    assert scale.min() >= np.log(0.5) and scale.max() <= np.log(2.0)
+    assert abs(scale.mean()) < 0.08 and scale.std() == pytest.approx(np.log(4) / np.sqrt(12), rel=0.1)
+    k_rot = np.array([d.rotational_stiffness_nm_per_rad for d in draws])
+    zeta = np.array([d.damping_ratio for d in draws])
+    assert 50 <= k_rot.min() and k_rot.max() <= 300 and 0.5 <= zeta.min() and zeta.max() <= 1.0
+    policy = SimConfig().policy
+    for d in draws:
+        tuned = arm_policy(policy, d)
+        for name in ("free_gains", "search_gains", "insert_gains"):
+            nominal, g = getattr(policy, name), getattr(tuned, name)
+            for axis in ("k_xy", "k_z"):
+                assert getattr(g, axis) == pytest.approx(min(max(getattr(nominal, axis) * d.stiffness_scale, 300),
+                                                             5000))
+            assert (g.k_rot, g.zeta) == (d.rotational_stiffness_nm_per_rad, d.damping_ratio)
+        assert dataclasses.replace(tuned, free_gains=policy.free_gains, search_gains=policy.search_gains,
+                                   insert_gains=policy.insert_gains) == policy
+    assert arm_policy(policy, None) is policy
+    sim = dataclasses.replace(SimConfig(), arm=ArmConfig())
+    setup = draw_setup(sim, np.random.default_rng(0), arm_rng=np.random.default_rng(1))
+    assert setup.policy.search_gains == setup.arm.gains(sim.policy.search_gains)
+    v1 = draw_setup(SimConfig(), np.random.default_rng(0))
+    assert v1.policy.search_gains == SimConfig().policy.search_gains and v1.arm is None
+    with pytest.raises(SimError, match=r"sim\.arm\.rotational_stiffness_nm_per_rad"):
+        ArmConfig(rotational_stiffness_nm_per_rad=(50.0, 400.0))
+    with pytest.raises(SimError, match=r"sim\.arm\.damping_ratio"):
+        ArmConfig(damping_ratio=(-0.1, 1.0))
 
 
 def test_draw_and_config():

@@ -124,11 +124,11 @@ def test_bad_grasp_settings_are_refused_naming_the_key():
 
 
 def test_a_run_with_the_compliant_grasp_is_deterministic(tmp_path):
-    from nistbench.sim.dataset import preview_definition, quick
+    from nistbench.sim.dataset import v2_definition, quick
     from nistbench.sim.run import simulate_run
 
     def run(name, grasp):
-        config = dataclasses.replace(quick(preview_definition()).sim, grasp=grasp, max_duration_s=6.0)
+        config = dataclasses.replace(quick(v2_definition()).sim, grasp=grasp, max_duration_s=6.0)
         simulate_run(tmp_path / name, run_id="usb-000", task="usb", seed=6000, config=config, overwrite=True)
         return (tmp_path / name).read_bytes()
 

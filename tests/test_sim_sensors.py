@@ -169,13 +169,13 @@ def test_a_v2_run_is_deterministic_and_v1_bytes_are_unchanged(tmp_path):
 V1_DIGEST = "957aab5f33ae7505"  # nistbench 0.1.0, mujoco 4.0.1 (constraints.txt): a pin changes it
 
 
-def test_the_preview_definition_file_is_the_code_default():
+def test_the_v2_definition_file_is_the_code_default():
     from pathlib import Path
 
-    from nistbench.sim.dataset import DatasetDefinition, preview_definition
+    from nistbench.sim.dataset import DatasetDefinition, v2_definition
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks/datasets/nist-sim-v2-preview.yaml"
-    assert DatasetDefinition.load(path) == preview_definition()  # scripts/write-dataset-definition.py writes it
+    path = Path(__file__).resolve().parents[1] / "benchmarks/datasets/nist-sim-v2.yaml"
+    assert DatasetDefinition.load(path) == v2_definition()  # scripts/write-dataset-definition.py writes it
 
 
 def _angle(wxyz_a, axis):

@@ -89,7 +89,7 @@ def run_trial(task: str, seed: int, *, method: str, estimator=None, config: SimC
     domain = load_domain()
     config = trial_config(config, time_limit_s=time_limit_s)
     spec = get_task(task)
-    setup = setup_for(seed, config)  # the same draw simulate_run would make: trials are paired by seed
+    setup = setup_for(seed, config, task)  # the same draw simulate_run would make: trials are paired by seed
     run_id = run_id or f"{task}-{method.lower()}-{seed}"
     log = _Log()
     described = {"method": method, "time_limit_s": time_limit_s, "confirm_frames": confirm_frames,

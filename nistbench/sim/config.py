@@ -10,6 +10,7 @@ import numpy as np
 
 from nistbench.errors import SimError
 from nistbench.sim.policy import PolicyConfig
+from nistbench.sim.scene import Gains
 from nistbench.sim.appearance import AppearanceConfig, AppearanceDraw, draw_appearance
 from nistbench.sim.sensors import SensorsConfig, check_ranges, quat_multiply
 from nistbench.sim.truth import TruthConfig
@@ -128,19 +129,32 @@ class ArmConfig:
       with a mass off by a fraction drawn per run within +-``load_mass_error``, so the tool pushes up or down by
       that fraction of their weight (in free space a sag of the impedance, in contact a press force off by it);
     * the control loop's latency: a command acts ``control_latency_s`` (drawn per run, in whole physics steps)
-      after the observation it was computed from (FRI's period plus the controller's cycle).
+      after the observation it was computed from (FRI's period plus the controller's cycle);
+    * the Cartesian impedance as a lab sets the iiwa's (estimate 8): every primitive's translational stiffness
+      times one factor per run, log-uniform in ``stiffness_scale`` and kept within the controller's limits
+      ``stiffness_limits_n_per_m`` (KUKA's 0-5000 N/m; 300 below: a contact task that soft does not track);
+      the rotational stiffness uniform in ``rotational_stiffness_nm_per_rad`` (the controller's 50-300 N m/rad)
+      and the damping ratio uniform in ``damping_ratio`` (0.5-1.0: KUKA allows 0.1-1.0; below 0.5 a contact
+      rings), both per run and for every primitive.
 
-    v1 has none of this (``SimConfig.arm`` None): a 50 g wrist below the sensor, an exact load model and no
-    latency."""
+    v1 has none of this (``SimConfig.arm`` None): a 50 g wrist below the sensor, an exact load model, no
+    latency, and the policy's gains as they are (30 N m/rad, damping ratio 1)."""
 
     gripper_mass_kg: float = 1.0
     gripper_com_m: float = 0.04
     load_mass_error: float = 0.05
     control_latency_s: tuple[float, float] = (0.003, 0.007)
+    stiffness_scale: tuple[float, float] = (0.5, 2.0)
+    stiffness_limits_n_per_m: tuple[float, float] = (300.0, 5000.0)
+    rotational_stiffness_nm_per_rad: tuple[float, float] = (50.0, 300.0)
+    damping_ratio: tuple[float, float] = (0.5, 1.0)
 
     def __post_init__(self) -> None:
         check_ranges(self, "sim.arm", {"gripper_mass_kg": (0.01, 5.0), "gripper_com_m": (0.0, 0.2),
-                                       "load_mass_error": (0.0, 0.5), "control_latency_s": (0.0, 0.1)})
+                                       "load_mass_error": (0.0, 0.5), "control_latency_s": (0.0, 0.1),
+                                       "stiffness_scale": (0.1, 10.0), "stiffness_limits_n_per_m": (10.0, 5000.0),
+                                       "rotational_stiffness_nm_per_rad": (1.0, 300.0),
+                                       "damping_ratio": (0.1, 1.0)})
 
 
 @dataclass(frozen=True)
@@ -151,16 +165,96 @@ class ArmDraw:
     gripper_com_m: float
     load_mass_error: float  # the load model's mass is (1 + this) times the true one
     latency_steps: int  # physics steps (1 ms) from an observation to its command acting
+    stiffness_scale: float  # every primitive's translational stiffness times this (within the limits)
+    stiffness_limits_n_per_m: tuple[float, float]
+    rotational_stiffness_nm_per_rad: float
+    damping_ratio: float
 
     def describe(self) -> dict:
-        return dataclasses.asdict(self)
+        return {**dataclasses.asdict(self), "stiffness_limits_n_per_m": list(self.stiffness_limits_n_per_m)}
+
+    def gains(self, nominal: Gains) -> Gains:
+        """A primitive's gains on this run's arm: its translational stiffness scaled and kept within the
+        limits, this run's rotational stiffness and damping ratio."""
+        lo, hi = self.stiffness_limits_n_per_m
+        k = lambda v: float(min(max(v * self.stiffness_scale, lo), hi))  # noqa: E731
+        return Gains(k_xy=k(nominal.k_xy), k_z=k(nominal.k_z), k_rot=self.rotational_stiffness_nm_per_rad,
+                     zeta=self.damping_ratio)
 
 
 def draw_arm(config: ArmConfig, rng: np.random.Generator) -> ArmDraw:
     error = float(rng.uniform(-config.load_mass_error, config.load_mass_error))
     latency = int(round(float(rng.uniform(*config.control_latency_s)) * PHYSICS_RATE_HZ))
+    lo, hi = np.log(config.stiffness_scale)
     return ArmDraw(gripper_mass_kg=config.gripper_mass_kg, gripper_com_m=config.gripper_com_m,
-                   load_mass_error=error, latency_steps=latency)
+                   load_mass_error=error, latency_steps=latency, stiffness_scale=float(np.exp(rng.uniform(lo, hi))),
+                   stiffness_limits_n_per_m=config.stiffness_limits_n_per_m,
+                   rotational_stiffness_nm_per_rad=float(rng.uniform(*config.rotational_stiffness_nm_per_rad)),
+                   damping_ratio=float(rng.uniform(*config.damping_ratio)))
+
+
+def arm_policy(policy: PolicyConfig, arm: ArmDraw | None) -> PolicyConfig:
+    """The policy with each primitive's gains on ``arm`` (:meth:`ArmDraw.gains`); ``policy`` itself without one."""
+    if arm is None:
+        return policy
+    return dataclasses.replace(policy, free_gains=arm.gains(policy.free_gains),
+                               search_gains=arm.gains(policy.search_gains),
+                               insert_gains=arm.gains(policy.insert_gains))
+
+
+@dataclass(frozen=True)
+class LatchConfig:
+    """nist-sim-v2's connector latch (docs/simulator-v2-references.md, estimate 11): the RJ45 plug's latch tab is
+    pressed down by the jack's ramp over the last ``length_m`` of the insertion and snaps up into its recess at
+    the end. As an axial force on the part along the hole's axis, a detent of potential
+    U(x) = F L / (2 pi) (1 - cos(2 pi x / L)) at x = depth - (D - L) in [0, L] (D the full depth): the force
+    -dU/dx = -F sin(2 pi x / L) resists the first half (up to ``force_n``) and pushes the part in over the second
+    (the snap); pulling out crosses the same bump. ``force_n`` and ``length_m`` are drawn per run. Only the
+    ``tasks`` listed have it; v1 has none (``SimConfig.latch`` None)."""
+
+    tasks: tuple[str, ...] = ("rj45",)
+    force_n: tuple[float, float] = (2.0, 5.0)
+    length_m: tuple[float, float] = (0.001, 0.002)
+
+    def __post_init__(self) -> None:
+        from nistbench.sim.tasks import TASKS
+
+        tasks = self.tasks if isinstance(self.tasks, (tuple, list)) else None
+        if tasks is None or any(t not in TASKS for t in tasks):
+            raise SimError(f"sim.latch.tasks must be a list of tasks ({', '.join(TASKS)}), got {self.tasks!r}")
+        object.__setattr__(self, "tasks", tuple(tasks))
+        for name, (low, high) in {"force_n": (0.0, 50.0), "length_m": (0.0001, 0.005)}.items():
+            value = getattr(self, name)
+            if not isinstance(value, (tuple, list)) or len(value) != 2 or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                raise SimError(f"sim.latch.{name} must be a list of 2 numbers (low, high), got {value!r}")
+            if not low <= value[0] <= value[1] <= high:
+                raise SimError(f"sim.latch.{name} must be a range [low, high] within [{low:g}, {high:g}], "
+                               f"got {list(value)!r}")
+
+
+@dataclass(frozen=True)
+class LatchDraw:
+    """One run's draw of :class:`LatchConfig` (for a task that has the latch)."""
+
+    force_n: float
+    length_m: float
+
+    def describe(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def force(self, depth_m: float, full_depth_m: float) -> float:
+        """The detent's axial force on the part at ``depth_m`` (N, positive: out of the hole)."""
+        x = depth_m - (full_depth_m - self.length_m)
+        if not 0.0 <= x <= self.length_m:
+            return 0.0
+        return self.force_n * math.sin(2 * math.pi * x / self.length_m)
+
+
+def draw_latch(config: LatchConfig, task: str, rng: np.random.Generator) -> LatchDraw | None:
+    if task not in config.tasks:
+        return None
+    return LatchDraw(force_n=float(rng.uniform(*config.force_n)), length_m=float(rng.uniform(*config.length_m)))
 
 
 @dataclass(frozen=True)
@@ -215,6 +309,7 @@ class SimConfig:
     grasp: GraspConfig | None = None  # nist-sim-v2's compliant grasp that slips; None: v1's rigid grasp
     appearance: AppearanceConfig | None = None  # nist-sim-v2's materials, lighting, camera error; None: v1's
     arm: ArmConfig | None = None  # nist-sim-v2's gripper mass, load model error and control latency; None: v1's
+    latch: LatchConfig | None = None  # nist-sim-v2's connector latch detent; None: v1's (no latch)
 
     def __post_init__(self) -> None:
         rates = (("control", self.control_rate_hz), ("signal", self.signal_rate_hz),
@@ -245,7 +340,8 @@ class SimConfig:
         every run's metadata) is what it always was."""
         out = asdict(self)
         out["policy"] = self.policy.to_dict()
-        for part in ("sensors", "scene", "grasp", "appearance", "arm"):
+        out["truth"] = self.truth.to_dict()
+        for part in ("sensors", "scene", "grasp", "appearance", "arm", "latch"):
             if getattr(self, part) is None:
                 del out[part]
         return out
@@ -268,7 +364,7 @@ class SimConfig:
             if data.get("sensors") is not None:
                 data["sensors"] = SensorsConfig.from_dict(data["sensors"])
             for part, kind in (("scene", SceneConfig), ("grasp", GraspConfig), ("appearance", AppearanceConfig),
-                               ("arm", ArmConfig)):
+                               ("arm", ArmConfig), ("latch", LatchConfig)):
                 if data.get(part) is not None:
                     data[part] = _section(part, kind, data[part])
             return cls(**data)
@@ -307,6 +403,7 @@ class RunSetup:
     grasp: GraspDraw | None = None  # nist-sim-v2 only
     appearance: AppearanceDraw | None = None  # nist-sim-v2 only
     arm: ArmDraw | None = None  # nist-sim-v2 only
+    latch: LatchDraw | None = None  # nist-sim-v2, the tasks with a latch only
 
     def describe(self) -> dict:
         return {"hole_offset_m": [float(v) for v in self.hole], "friction": self.friction,
@@ -319,16 +416,19 @@ class RunSetup:
                 **({"scene": self.scene.describe()} if self.scene is not None else {}),
                 **({"grasp": self.grasp.describe()} if self.grasp is not None else {}),
                 **({"appearance": self.appearance.describe()} if self.appearance is not None else {}),
-                **({"arm": self.arm.describe()} if self.arm is not None else {})}
+                **({"arm": self.arm.describe()} if self.arm is not None else {}),
+                **({"latch": self.latch.describe()} if self.latch is not None else {})}
 
 
 def draw_setup(config: SimConfig, rng: np.random.Generator, scene_rng: np.random.Generator | None = None,
                grasp_rng: np.random.Generator | None = None, appearance_rng: np.random.Generator | None = None,
-               arm_rng: np.random.Generator | None = None) -> RunSetup:
+               arm_rng: np.random.Generator | None = None, latch_rng: np.random.Generator | None = None,
+               task: str | None = None) -> RunSetup:
     """The run's randomization from ``rng``; with ``config.scene``, its scene pose from ``scene_rng``, with
     ``config.grasp``, its grasp from ``grasp_rng``, with ``config.appearance``, its lighting and camera error
-    from ``appearance_rng``, with ``config.arm``, its load model error and latency from ``arm_rng`` (streams of
-    their own, so v1's draws are the same with or without them)."""
+    from ``appearance_rng``, with ``config.arm``, its load model error, latency and impedance from ``arm_rng``,
+    with ``config.latch`` and a ``task`` that has one, its latch from ``latch_rng`` (streams of their own, so
+    v1's draws are the same with or without them)."""
     r = config.randomization
     u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
     hole = rng.uniform(-r.hole_offset_m, r.hole_offset_m, 3)
@@ -336,7 +436,8 @@ def draw_setup(config: SimConfig, rng: np.random.Generator, scene_rng: np.random
     policy = dataclasses.replace(config.policy, press_force_n=u(r.press_force_n), search_ratio=u(r.search_ratio),
                                  search_phase_rad=float(rng.uniform(0, 2 * np.pi)),
                                  search_growth_mps=u(r.search_growth_mps))
-    return RunSetup(hole=hole, friction=u(r.friction), start=start, policy=policy,
+    arm = draw_arm(config.arm, arm_rng) if config.arm is not None else None
+    return RunSetup(hole=hole, friction=u(r.friction), start=start, policy=arm_policy(policy, arm),
                     force_noise_n=u(r.force_noise_n), torque_noise_nm=u(r.torque_noise_nm),
                     force_bias_n=rng.normal(0, r.force_bias_n, 3), torque_bias_nm=rng.normal(0, r.torque_bias_nm, 3),
                     exposure=u(r.exposure), image_noise=u(r.image_noise), grip_force_n=u(r.grip_force_n),
@@ -344,4 +445,5 @@ def draw_setup(config: SimConfig, rng: np.random.Generator, scene_rng: np.random
                     grasp=draw_grasp(config.grasp, grasp_rng) if config.grasp is not None else None,
                     appearance=draw_appearance(config.appearance, appearance_rng)
                     if config.appearance is not None else None,
-                    arm=draw_arm(config.arm, arm_rng) if config.arm is not None else None)
+                    arm=arm, latch=draw_latch(config.latch, task, latch_rng)
+                    if config.latch is not None and task is not None else None)

@@ -20,7 +20,7 @@ from nistbench.atomic import write_atomic
 from nistbench.errors import SimError
 from nistbench.executors import Engine, Task, run_tasks
 from nistbench.sim.appearance import AppearanceConfig
-from nistbench.sim.config import ArmConfig, GraspConfig, SceneConfig, SimConfig
+from nistbench.sim.config import ArmConfig, GraspConfig, LatchConfig, SceneConfig, SimConfig
 from nistbench.sim.sensors import SensorsConfig
 from nistbench.sim.tasks import TASKS, resolve_tasks
 from nistbench.workers import ignore_sigint
@@ -115,25 +115,30 @@ def quick(definition: DatasetDefinition) -> DatasetDefinition:
                               description=f"Test scale of {definition.name}: short runs, 64 px images.")
 
 
-def preview_definition() -> DatasetDefinition:
-    """nist-sim-v2-preview: nist-sim-v1's tasks and policy with what nist-sim-v2 has so far, the sensor models
-    (``nistbench.sim.sensors``), the scene and grasp poses unknown to the policy (``SceneConfig``), the
-    compliant grasp that slips (``GraspConfig``), the appearance (``nistbench.sim.appearance``) and the arm's
-    dynamics (``ArmConfig``: the gripper's mass below the sensor, the load model's error, the control latency),
-    their parameters from docs/simulator-v2-references.md, ROS's default JPEG quality (80) and seeds of its own
-    (200000+). Not a published dataset."""
+def v2_definition() -> DatasetDefinition:
+    """nist-sim-v2: nist-sim-v1's tasks with the sensor models (``nistbench.sim.sensors``), the scene and grasp
+    poses unknown to the policy (``SceneConfig``), the compliant grasp that slips (``GraspConfig``), the
+    appearance (``nistbench.sim.appearance``), the arm's dynamics and impedance (``ArmConfig``), the RJ45's
+    latch (``LatchConfig``) and the truth's rules at the mount's edge and for a hop (``TruthConfig``), their
+    parameters from docs/simulator-v2-references.md, ROS's default JPEG quality (80) and seeds of its own
+    (300000+). Its policy is v1's with the yaw rocking the hole's yaw needs."""
     # the hole is yawed by up to 3 degrees, so Search rocks the tool by 4 at 2 Hz: the Lissajous sweep keeps the
     # tip over the chamfer for about 0.3 s per pass (0.6 mm at 2 mm x 2 pi x 0.3 Hz), and a 0.5 s rocking period
     # brings the part square within each pass (2 Hz chosen over 1 Hz on task success, seeds 800000+:
     # docs/simulator.md)
     policy = dataclasses.replace(SimConfig().policy, search_yaw_amplitude_rad=math.radians(4.0),
                                  search_yaw_freq_hz=2.0)
+    # a hop under 1 mm (2.6 pixels at the tip at 128 px) is not FREE to a person (TruthConfig.lift_gap_m)
+    truth = dataclasses.replace(SimConfig().truth, edge=True, lift_gap_m=0.001)
     sim = dataclasses.replace(SimConfig(), sensors=SensorsConfig(), scene=SceneConfig(), grasp=GraspConfig(),
-                              appearance=AppearanceConfig(), arm=ArmConfig(), policy=policy, jpeg_quality=80)
-    return DatasetDefinition(name="nist-sim-v2-preview", seed=200_000, sim=sim,
-                             description="nist-sim-v1's tasks and policy with nist-sim-v2's sensor models (F/T, "
-                                         "arm pose, camera), scene and grasp poses, compliant grasp, "
-                                         "appearance and arm dynamics.")
+                              appearance=AppearanceConfig(), arm=ArmConfig(), latch=LatchConfig(), truth=truth,
+                              policy=policy, jpeg_quality=80)
+    return DatasetDefinition(name="nist-sim-v2", seed=300_000, sim=sim,
+                             description="nist-sim-v1's tasks with sensor models (F/T, arm pose, camera), "
+                                         "scene and grasp poses unknown to the policy, a compliant grasp that "
+                                         "slips, per-task materials and per-run lighting, the arm's dynamics "
+                                         "and impedance, the RJ45's latch, and truth rules a person would "
+                                         "draw at the mount's edge.")
 
 
 def variant(base: DatasetDefinition, changed: DatasetDefinition) -> DatasetDefinition:

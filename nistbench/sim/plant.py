@@ -15,7 +15,7 @@ from nistbench.sim import gl
 from nistbench.sim import appearance as looks
 from collections import deque
 
-from nistbench.sim.config import AppearanceDraw, ArmDraw, GraspDraw, ScenePose
+from nistbench.sim.config import AppearanceDraw, ArmDraw, GraspDraw, LatchDraw, ScenePose
 from nistbench.sim.policy import Command
 from nistbench.sim.scene import EE_MASS_KG, HIDDEN_GROUP, WRIST_MASS_KG, Gains, build_mjcf
 from nistbench.sim.tasks import TaskSpec
@@ -69,6 +69,7 @@ class Plant:
         self._wrist_defaults = (m.body_mass[self.wrist].copy(), m.body_inertia[self.wrist].copy(),
                                 m.body_ipos[self.wrist].copy())
         self.arm: ArmDraw | None = None  # nist-sim-v2's arm dynamics
+        self.latch: LatchDraw | None = None  # nist-sim-v2's connector latch
         self._translation_mass = _TRANSLATION_MASS
         self._pending: deque = deque()  # (physics step it acts at, command): the control latency
         self._steps = 0
@@ -96,12 +97,13 @@ class Plant:
 
     def reset(self, *, hole: np.ndarray, friction: float, start: np.ndarray, scene: ScenePose | None = None,
               grasp: GraspDraw | None = None, appearance: AppearanceDraw | None = None,
-              arm: ArmDraw | None = None) -> None:
+              arm: ArmDraw | None = None, latch: LatchDraw | None = None) -> None:
         """A run's randomization: the hole's position, friction and the start; with ``scene`` (nist-sim-v2), the
         mount's orientation and the part's pose in the gripper; with ``grasp`` (a plant built with
         ``pad_depth_m``), the pads' stiffness and damping and the slip moment; with ``appearance``, the task's
         materials, the run's light and the camera's pose error (without: v1's looks); with ``arm``, the gripper's
-        mass below the sensor, the load model's error and the control latency (without: v1's)."""
+        mass below the sensor, the load model's error and the control latency (without: v1's); with ``latch``, the
+        connector's latch detent (:meth:`latch_force`)."""
         if (grasp is None) != (self.grasp_joint is None):
             raise ValueError("a compliant grasp needs a plant built with pad_depth_m, and only such a plant")
         mj, m, d = self.mujoco, self.model, self.data
@@ -126,6 +128,7 @@ class Plant:
             self._set_grasp(grasp)
         self._set_looks(appearance)
         self._set_arm(arm)
+        self.latch = latch
         self.gripped = True
         d.qpos[0:3] = start
         d.qpos[3:6] = 0.0
@@ -197,6 +200,22 @@ class Plant:
         moment = k * (theta - rest)
         if abs(moment) > tau:
             self.model.qpos_spring[self._grasp_qpos] = theta - math.copysign(tau / k, moment)
+
+    def latch_force(self) -> float:
+        """Set the latch's detent force (``LatchDraw.force``) on the part, along the hole's axis at the part's
+        centre of mass, for the part's depth now while its tip is in the hole's opening (held or dropped);
+        it acts over the next control tick. Returns it (N, positive: out of the hole); 0 without a latch."""
+        if self.latch is None:
+            return 0.0
+        d = self.data
+        body, site = (self.held, self.held_tip) if self.gripped else (self.loose, self.loose_tip)
+        frame = d.xmat[self.mount].reshape(3, 3)
+        local = frame.T @ (d.site_xpos[site] - d.xpos[self.mount])
+        _, in_opening, _ = footprint_checks(self.spec, local, np.zeros(3))
+        force = self.latch.force(float(-local[2]), self.spec.depth) if in_opening else 0.0
+        d.xfrc_applied[[self.held, self.loose]] = 0.0
+        d.xfrc_applied[body, 0:3] = force * frame[:, 2]
+        return force
 
     def grasp_state(self) -> dict[str, float]:
         """The part's tilt in the pads (rad): all of it (``grasp_rx_rad``) and what slipped (``slip_rad``, the

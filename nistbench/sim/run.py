@@ -111,10 +111,16 @@ def arm_stream(seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed).spawn(10)[9])
 
 
-def setup_for(seed: int, config: SimConfig) -> RunSetup:
-    """The randomization a run with this seed gets (the same hole, friction, ... whatever drives it)."""
+def latch_stream(seed: int) -> np.random.Generator:
+    """The stream of nist-sim-v2's connector latch (the seed sequence's eleventh child)."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(11)[10])
+
+
+def setup_for(seed: int, config: SimConfig, task: str | None = None) -> RunSetup:
+    """The randomization a run with this seed gets (the same hole, friction, ... whatever drives it); ``task``
+    for the draws only some tasks have (nist-sim-v2's latch)."""
     return draw_setup(config, seed_streams(seed)[0], scene_stream(seed), grasp_stream(seed), appearance_stream(seed),
-                      arm_stream(seed))
+                      arm_stream(seed), latch_stream(seed), task)
 
 
 def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
@@ -137,10 +143,10 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
     spec = get_task(task)
     setup_rng, noise_rng, image_rng = seed_streams(seed)
     setup = setup or draw_setup(config, setup_rng, scene_stream(seed), grasp_stream(seed), appearance_stream(seed),
-                                arm_stream(seed))
+                                arm_stream(seed), latch_stream(seed), task)
     plant = plant_for(spec, config.image_px, None if config.grasp is None else config.grasp.pad_depth_m)
     plant.reset(hole=setup.hole, friction=setup.friction, start=setup.start, scene=setup.scene,
-                grasp=setup.grasp, appearance=setup.appearance, arm=setup.arm)
+                grasp=setup.grasp, appearance=setup.appearance, arm=setup.arm, latch=setup.latch)
     policy = controller if controller is not None else OpenLoopPolicy(setup.policy, depth_m=spec.depth)
     tracker = TruthTracker(spec, domain, config.truth)
     r = config.randomization
@@ -248,6 +254,7 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
                     plant.release()
             plant.advance(cmd, physics_per_ctrl)
             plant.slip()
+            plant.latch_force()
         if hasattr(policy, "run_outcome"):
             outcome, reason = policy.run_outcome(states, plant.gripped)
         else:

@@ -15,6 +15,14 @@ first match wins (docs/simulator.md has the table):
    ONSURFACE, as the domain's transitions require.
 4. FREE otherwise.
 
+nist-sim-v2 (``TruthConfig.edge``) adds what a person sees at the mount's edge, where the footprint test (the
+part's axis-aligned half extents, no yaw or tilt) is a fraction of a millimetre off: a part pressing on the
+mount (contact force above ``contact_force``) is on the surface even where its footprint has just left it, and a
+part off the mount with its tip below the mount's top and no such contact has gone over the edge: FALLEN.
+And with ``lift_gap`` a part on the surface (ONSURFACE or SEARCHING) stays there until its tip is more than
+``lift_gap`` above it: the hop of a fraction of a millimetre that a part rocked or pressed on the surface makes
+is not FREE to a person looking at the camera (about 0.4 mm per pixel at the tip at 128 px).
+
 A jump between two frames that the domain does not allow (SEARCHING straight to INSERTED: the drop went
 through ALIGNED within 100 ms) is reported as the one state that bridges it, one frame late.
 
@@ -41,9 +49,18 @@ class TruthConfig:
     contact_force_n: float = 0.2
     surface_gap_m: float = 0.0002
     dropping_speed_mps: float = 0.002
+    edge: bool = False  # nist-sim-v2's rules at the mount's edge (module docstring); v1: off
+    lift_gap_m: float = 0.0  # nist-sim-v2: a part on the surface leaves it above this gap; v1: 0 (surface_gap_m)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Every setting; without ``edge`` and ``lift_gap_m`` when they are off, so a v1 dictionary is what it
+        always was."""
+        out = asdict(self)
+        if not self.edge:
+            del out["edge"]
+        if not self.lift_gap_m:
+            del out["lift_gap_m"]
+        return out
 
 
 @dataclass(frozen=True)
@@ -103,8 +120,10 @@ class TruthTracker:
                 state = "ALIGNED"
         elif not g.gripped or g.depth > c.fall_depth_m:  # below the surface outside the opening: off the mount
             state = "FALLEN"
-        elif g.on_mount and (g.contact_force > c.contact_force_n
-                             or g.depth > (0.0 if g.in_opening else -c.surface_gap_m)):
+        elif c.edge and not g.on_mount and g.depth > 0.0 and g.contact_force <= c.contact_force_n:
+            state = "FALLEN"  # over the mount's edge
+        elif (g.on_mount or (c.edge and g.contact_force > c.contact_force_n)) and (
+                g.contact_force > c.contact_force_n or g.depth > -self._gap(g.in_opening)):
             if self.state in (None, "FREE") or not self.searched:
                 state = "ONSURFACE"
             else:
@@ -114,6 +133,14 @@ class TruthTracker:
         state = self._bridge(state, g)
         self.state = state
         return state, self.predicates(state, g)
+
+    def _gap(self, over_opening: bool) -> float:
+        """How far above the surface a part without contact force still counts as on it: ``lift_gap_m`` once
+        on it, where set; else ``surface_gap_m``, and 0 over the opening (a part there rests on the chamfer)."""
+        c = self.config
+        if c.lift_gap_m and self.state in ("ONSURFACE", "SEARCHING"):
+            return max(c.surface_gap_m, c.lift_gap_m)
+        return 0.0 if over_opening else c.surface_gap_m
 
     def _bridge(self, state: str, g: Geometry) -> str:
         """Frames are 100 ms apart: a part that drops from SEARCHING straight past the ALIGNED band went through

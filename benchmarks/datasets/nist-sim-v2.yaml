@@ -1,14 +1,16 @@
-# nist-sim-v2-preview: nist-sim-v1's tasks and policy with what nist-sim-v2 has so far: the sensor models (the
-# F/T sensor, the arm's pose, the camera: nistbench/sim/sensors.py), the board's tilt, the hole's yaw and the
-# part's pose in the gripper, unknown to the policy (SceneConfig in nistbench/sim/config.py), the compliant
+# nist-sim-v2: nist-sim-v1's tasks with what a real NIST board and the paper's hardware add: the sensor models
+# (the F/T sensor, the arm's pose, the camera: nistbench/sim/sensors.py), the board's tilt, the hole's yaw and
+# the part's pose in the gripper, unknown to the policy (SceneConfig in nistbench/sim/config.py), the compliant
 # grasp that slips (GraspConfig), the appearance (materials, lighting, camera error:
-# nistbench/sim/appearance.py) and the arm's dynamics (ArmConfig: the gripper's mass below the sensor, the
-# load model's error, the control latency), each parameter from the real-world references in
-# docs/simulator-v2-references.md, and seeds of its own. Not published.
-#   nistbench record --definition benchmarks/datasets/nist-sim-v2-preview.yaml --out data/nist-sim-v2-preview --jobs 2
-name: nist-sim-v2-preview
-description: nist-sim-v1's tasks and policy with nist-sim-v2's sensor models (F/T,
-  arm pose, camera), scene and grasp poses, compliant grasp, appearance and arm dynamics.
+# nistbench/sim/appearance.py), the arm's dynamics and impedance (ArmConfig), the RJ45's latch (LatchConfig)
+# and the truth's rules at the mount's edge (TruthConfig, nistbench/sim/truth.py), each parameter from the
+# real-world references in docs/simulator-v2-references.md, and seeds of its own.
+#   nistbench record --definition benchmarks/datasets/nist-sim-v2.yaml --out data/nist-sim-v2 --jobs 2
+name: nist-sim-v2
+description: nist-sim-v1's tasks with sensor models (F/T, arm pose, camera), scene
+  and grasp poses unknown to the policy, a compliant grasp that slips, per-task materials
+  and per-run lighting, the arm's dynamics and impedance, the RJ45's latch, and truth
+  rules a person would draw at the mount's edge.
 tasks:
 - round-12mm
 - round-16mm
@@ -19,7 +21,7 @@ tasks:
 - usb
 - waterproof
 runs_per_task: 15
-seed: 200000
+seed: 300000
 sim:
   control_rate_hz: 500
   signal_rate_hz: 100
@@ -113,6 +115,8 @@ sim:
     contact_force_n: 0.2
     surface_gap_m: 0.0002
     dropping_speed_mps: 0.002
+    edge: true
+    lift_gap_m: 0.001
   sensors:
     force_torque:
       range_n:
@@ -225,3 +229,24 @@ sim:
     control_latency_s:
     - 0.003
     - 0.007
+    stiffness_scale:
+    - 0.5
+    - 2.0
+    stiffness_limits_n_per_m:
+    - 300.0
+    - 5000.0
+    rotational_stiffness_nm_per_rad:
+    - 50.0
+    - 300.0
+    damping_ratio:
+    - 0.5
+    - 1.0
+  latch:
+    tasks:
+    - rj45
+    force_n:
+    - 2.0
+    - 5.0
+    length_m:
+    - 0.001
+    - 0.002
