@@ -955,6 +955,62 @@ def labels_agree(
     out.print(table)
 
 
+@labels_app.command("review", cls=_Command,
+                    short_help="Review queue: runs and frames by a model's uncertainty or annotators' disagreement.")
+def labels_review(
+    dataset: Annotated[Path, typer.Argument(metavar="DATASET", help="Dataset folder.")],
+    model: Annotated[Optional[Path], typer.Option(help="A saved estimator (.nbm, nistbench fit): runs and frames "
+                                                       "by its uncertainty.")] = None,
+    annotators: Annotated[Optional[str], typer.Option(help="Two or more label sets, comma-separated (names under "
+                                                           "labels/<dataset>/ or folders): by their "
+                                                           "disagreement.")] = None,
+    annotator: Annotated[str, typer.Option(help="Your label set, which the review writes.")] = "review",
+    top: Annotated[Optional[int], typer.Option(min=1, help="Only the first N runs of the queue.")] = None,
+    list_only: Annotated[bool, typer.Option("--list", show_default=False,
+                                            help="Print the queue and exit; open nothing.")] = False,
+    out_file: Annotated[Optional[Path], typer.Option("--out", help="Also write the queue as JSON here.")] = None,
+    web: Annotated[bool, typer.Option("--web", show_default=False, help="Review in one browser window (as label "
+                                                                        "--web).")] = False,
+    headless: Annotated[bool, typer.Option("--headless", show_default=False,
+                                           help="Viewer without a window; with --web, open no browser.")] = False,
+    root: Annotated[Path, _ROOT] = Path("labels"),
+) -> None:
+    """Order the runs by a model's uncertainty (--model) or by disagreement between annotators (--annotators),
+    print the queue, and open the runs in that order, each at its first flagged frame; c jumps to the next
+    flagged frame and says why it is flagged. With --model the runs start from its labels (as --prelabel)."""
+    from nistbench.atomic import write_atomic
+    from nistbench.dataset import Dataset
+    from nistbench.labels import review as rv
+    from nistbench.labels.labeler import label
+
+    if (model is None) == (annotators is None):
+        raise typer.BadParameter("give one of --model (a saved estimator) or --annotators (label sets a,b)")
+    ds = Dataset.open(dataset)
+    if model is not None:
+        if not model.is_file():
+            raise typer.BadParameter(f"no saved estimator at {model}", param_hint="--model")
+        items, kind, source = rv.by_model(ds, model, progress=True), "uncertainty", str(model)
+    else:
+        names = [n.strip() for n in annotators.split(",") if n.strip()]
+        items = rv.by_disagreement(ds, [_labelset(root, dataset, n) for n in names], progress=True)
+        kind, source = "disagreement", ",".join(names)
+    items = items[:top] if top else items
+    table = Table("#", "run", kind, "flagged frames", "first", title=f"review queue: {len(items)} run(s) by {kind}")
+    for i, r in enumerate(items, 1):
+        table.add_row(str(i), r.run_id, f"{r.score:.3f}", f"{len(r.frames)} of {r.n_frames}",
+                      str(int(r.frames[0])) if len(r.frames) else "-")
+    out.print(table)
+    if out_file is not None:
+        write_atomic(out_file, rv.to_json(items, kind=kind, source=source))
+        out.print(f"wrote {out_file}")
+    if list_only:
+        return
+    _on_interrupt("every change was already saved")
+    label(dataset, annotator=annotator, root=root, prelabel=str(model) if model is not None else None,
+          headless=headless, web=web, say=_say, run_ids=[r.run_id for r in items],
+          review={r.run_id: r for r in items})
+
+
 backbone_app = typer.Typer(cls=_Group, no_args_is_help=True, rich_markup_mode=None,
                            help="Image backbones: pretrain the shipped SimCLR network, inspect a checkpoint.")
 app.add_typer(backbone_app, name="backbone", short_help="Image backbones: pretrain, inspect.")

@@ -127,6 +127,14 @@ def test_the_edge_and_hop_rules_beside_v1s(geometry, v1, v2):
     assert _state(V2, geometry) == v2
 
 
+def test_a_part_popping_out_of_the_chamfer_is_back_on_the_surface():
+    """ALIGNED -> FREE is not a transition the domain allows: a part that bounces 0.2 mm out of the chamfer is on
+    the surface again (v2), where v1 calls it FREE (and counts a jump)."""
+    g = _geometry(-2.2e-4, in_opening=True)
+    assert _state(TruthConfig(), g, previous="ALIGNED") == "FREE"
+    assert _state(V2, g, previous="ALIGNED") == "SEARCHING"
+
+
 def test_a_hop_counts_only_once_on_the_surface():
     assert _state(V2, _geometry(-3.9e-4), previous="FREE") == "FREE"  # approaching: not yet on the surface
     assert _state(V2, _geometry(-1.0e-4), previous="FREE") == "ONSURFACE"

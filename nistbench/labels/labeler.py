@@ -45,7 +45,8 @@ COMMANDS = {"← →": "one frame back / on", "Shift+← →": f"{BIG_STEP} fram
             ", .": "move the boundary nearest the cursor one frame earlier / later (the cursor follows)",
             "< >": f"the same, {BIG_STEP} frames", "x": "remove the boundary nearest the cursor",
             "a": "accept the run's labels as they stand (a reviewed pre-label counts as labelled)",
-            "u r": "undo / redo", "c": "next frame where the pre-label is uncertain",
+            "u r": "undo / redo",
+            "c": "next frame where the pre-label is uncertain (in a review: the next flagged one)",
             "] [": "next / previous run", "s": "save", "q": "quit", "?": "help"}
 
 
@@ -88,9 +89,12 @@ class Labeler:
 
     def __init__(self, dataset, labelset: LabelSet, domain: Domain, viewer, *, run_ids: list[str],
                  prelabel: str | None = None, say: Callable[[str], None] = print,
-                 show: Callable[[str], None] | None = None) -> None:
+                 show: Callable[[str], None] | None = None, review: dict | None = None) -> None:
+        """``review`` (run id -> :class:`nistbench.labels.review.ReviewRun`, the review queue): a run opens at
+        its first flagged frame and ``c`` jumps through its flagged frames, saying why each is."""
         self.dataset, self.labelset, self.domain, self.viewer = dataset, labelset, domain, viewer
         self.run_ids, self.prelabel, self.say = run_ids, prelabel, say
+        self.review = review or {}
         self.show = show or (lambda line: None)
         self.keys = state_keys(domain)
         self.model = None
@@ -158,10 +162,15 @@ class Labeler:
         self._send_labels()
         self._sent.clear()
         self.frame = 0
-        self._goto(0)
+        queued = self.review.get(run_id)
+        flagged = queued.frames[queued.frames < self.session.n_frames] if queued is not None else np.zeros(0)
+        self._goto(int(flagged[0]) if len(flagged) else 0)
         seconds = time.perf_counter() - t0
+        review = f"; review score {queued.score:.3f}, {len(flagged)} flagged frame(s) from {self.frame}, c for " \
+                 f"the next" if queued is not None else ""
         self.say(f"{run_id} ({self.index + 1}/{len(self.run_ids)}): {self.session.n_frames} frames, "
-                 f"{len(self.session.boundaries()) + 1} segment(s); labels in {self.session.path}; ? for help")
+                 f"{len(self.session.boundaries()) + 1} segment(s); labels in {self.session.path}{review}; "
+                 f"? for help")
         self.show(self.status())
         return seconds
 
@@ -381,6 +390,15 @@ class Labeler:
         return ", ".join(why)
 
     def _next_uncertain(self, frame: int) -> None:
+        queued = self.review.get(self.session.run_id)
+        if queued is not None:  # the review queue's flagged frames
+            after = queued.frames[(queued.frames > frame) & (queued.frames < self.session.n_frames)]
+            if not len(after):
+                self.say(f"no flagged frame after {frame} ({len(queued.frames)} in this run); ] for the next run")
+                return
+            self._goto(int(after[0]))
+            self.say(f"frame {after[0]}: {queued.note(int(after[0]))}")
+            return
         if self.pre.beliefs is None:
             self.say("no pre-label beliefs: pass --prelabel MODEL_PATH (a saved estimator)")
             return
@@ -478,7 +496,8 @@ class StatusLine:
 def label(dataset_path: str | Path, *, annotator: str, root: str | Path = "labels", run: str | None = None,
           prelabel: str | None = None, connect: str | None = None, headless: bool = False, web: bool = False,
           port: int | None = None, keys: Iterable[str] | None = None, say: Callable[[str], None] = print,
-          on_page: Callable[[object], None] | None = None):
+          on_page: Callable[[object], None] | None = None, run_ids: list[str] | None = None,
+          review: dict | None = None):
     """Open the viewer and label ``run`` (or every run, from the first without labels), keys read from the
     terminal (or ``keys``, key names). The label folder is locked for the session (a second labeler on it
     stops with one line naming this one); SIGTERM or SIGHUP close the spawned viewer and exit 143 or 129.
@@ -486,7 +505,8 @@ def label(dataset_path: str | Path, *, annotator: str, root: str | Path = "label
     With ``web``, the labeling happens in one browser page instead (:mod:`nistbench.labels.web`), served on
     127.0.0.1:``port`` (else a free port) and opened in the desktop's browser unless ``headless``; the
     labeler is the same, and so are its files. ``on_page`` receives the page once it serves; this returns when
-    the page quits (``q``)."""
+    the page quits (``q``). ``run_ids`` are the runs to visit, in this order (default: the dataset's), starting
+    from the first; ``review`` is the review queue's runs (:class:`Labeler`)."""
     from contextlib import ExitStack
 
     from nistbench.dataset import Dataset
@@ -499,6 +519,10 @@ def label(dataset_path: str | Path, *, annotator: str, root: str | Path = "label
     if port is not None and not web:
         raise LabelError("--port is the web page's port: give it with --web")
     ds = Dataset.open(dataset_path)
+    if run_ids is not None:
+        unknown = [r for r in run_ids if r not in ds.run_ids]
+        if unknown or not run_ids:
+            raise LabelError(f"no run to label: {', '.join(unknown) or 'none given'} not in {ds.name}")
     if run is not None and run not in ds.run_ids:
         raise LabelError(f"run {run!r} is not in {ds.name} (runs: {', '.join(ds.run_ids[:5])}"
                          f"{', ...' if len(ds.run_ids) > 5 else ''})")
@@ -522,10 +546,17 @@ def label(dataset_path: str | Path, *, annotator: str, root: str | Path = "label
             viewer = Viewer.connect(connect) if connect else Viewer.spawn(headless=headless)
         labeler = None
         try:
-            labeler = Labeler(ds, labelset, domain, viewer, run_ids=ds.run_ids, prelabel=prelabel,
-                              say=page.say if page else lines.say, show=None if page else lines.show)
-            first = ds.run_ids.index(run) if run else next(
-                (i for i, r in enumerate(ds.run_ids) if not labelset.path(r).exists()), 0)
+            order = list(run_ids) if run_ids is not None else ds.run_ids
+            labeler = Labeler(ds, labelset, domain, viewer, run_ids=order, prelabel=prelabel,
+                              say=page.say if page else lines.say, show=None if page else lines.show, review=review)
+            if run:
+                if run not in order:
+                    raise LabelError(f"run {run} is not among the runs to label ({len(order)})")
+                first = order.index(run)
+            elif run_ids is not None:
+                first = 0
+            else:
+                first = next((i for i, r in enumerate(order) if not labelset.path(r).exists()), 0)
             labeler.open_run(first)
             if page is None:
                 labeler.run(typed)

@@ -19,8 +19,8 @@ nist-sim-v2 (``TruthConfig.edge``) adds what a person sees at the mount's edge, 
 part's axis-aligned half extents, no yaw or tilt) is a fraction of a millimetre off: a part pressing on the
 mount (contact force above ``contact_force``) is on the surface even where its footprint has just left it, and a
 part off the mount with its tip below the mount's top and no such contact has gone over the edge: FALLEN.
-And with ``lift_gap`` a part on the surface (ONSURFACE or SEARCHING) stays there until its tip is more than
-``lift_gap`` above it: the hop of a fraction of a millimetre that a part rocked or pressed on the surface makes
+And with ``lift_gap`` a part on the surface or in the opening's chamfer (ONSURFACE, SEARCHING or ALIGNED) stays
+on the surface until its tip is more than ``lift_gap`` above it: the hop of a fraction of a millimetre that a part rocked or pressed on the surface makes
 is not FREE to a person looking at the camera (about 0.4 mm per pixel at the tip at 128 px).
 
 A jump between two frames that the domain does not allow (SEARCHING straight to INSERTED: the drop went
@@ -136,9 +136,10 @@ class TruthTracker:
 
     def _gap(self, over_opening: bool) -> float:
         """How far above the surface a part without contact force still counts as on it: ``lift_gap_m`` once
-        on it, where set; else ``surface_gap_m``, and 0 over the opening (a part there rests on the chamfer)."""
+        on it or in the chamfer, where set; else ``surface_gap_m``, and 0 over the opening (a part there rests
+        on the chamfer)."""
         c = self.config
-        if c.lift_gap_m and self.state in ("ONSURFACE", "SEARCHING"):
+        if c.lift_gap_m and self.state in ("ONSURFACE", "SEARCHING", "ALIGNED"):
             return max(c.surface_gap_m, c.lift_gap_m)
         return 0.0 if over_opening else c.surface_gap_m
 
