@@ -135,6 +135,12 @@ def test_a_part_popping_out_of_the_chamfer_is_back_on_the_surface():
     assert _state(V2, g, previous="ALIGNED") == "SEARCHING"
 
 
+def test_a_fallen_part_touching_the_mounts_side_stays_fallen():
+    g = _geometry(4.1e-4, force=1.7, on_mount=False)  # past the edge, grazing the mount's side
+    assert _state(V2, g, previous="SEARCHING") == "SEARCHING"
+    assert _state(V2, g, previous="FALLEN") == "FALLEN"  # FALLEN -> SEARCHING: not a transition of the domain
+
+
 def test_a_hop_counts_only_once_on_the_surface():
     assert _state(V2, _geometry(-3.9e-4), previous="FREE") == "FREE"  # approaching: not yet on the surface
     assert _state(V2, _geometry(-1.0e-4), previous="FREE") == "ONSURFACE"

@@ -18,7 +18,8 @@ first match wins (docs/simulator.md has the table):
 nist-sim-v2 (``TruthConfig.edge``) adds what a person sees at the mount's edge, where the footprint test (the
 part's axis-aligned half extents, no yaw or tilt) is a fraction of a millimetre off: a part pressing on the
 mount (contact force above ``contact_force``) is on the surface even where its footprint has just left it, and a
-part off the mount with its tip below the mount's top and no such contact has gone over the edge: FALLEN.
+part off the mount with its tip below the mount's top and no such contact has gone over the edge: FALLEN, and
+stays FALLEN while off the mount (touching the mount's side as it falls).
 And with ``lift_gap`` a part on the surface or in the opening's chamfer (ONSURFACE, SEARCHING or ALIGNED) stays
 on the surface until its tip is more than ``lift_gap`` above it: the hop of a fraction of a millimetre that a part rocked or pressed on the surface makes
 is not FREE to a person looking at the camera (about 0.4 mm per pixel at the tip at 128 px).
@@ -120,8 +121,9 @@ class TruthTracker:
                 state = "ALIGNED"
         elif not g.gripped or g.depth > c.fall_depth_m:  # below the surface outside the opening: off the mount
             state = "FALLEN"
-        elif c.edge and not g.on_mount and g.depth > 0.0 and g.contact_force <= c.contact_force_n:
-            state = "FALLEN"  # over the mount's edge
+        elif c.edge and not g.on_mount and (self.state == "FALLEN" or (
+                g.depth > 0.0 and g.contact_force <= c.contact_force_n)):
+            state = "FALLEN"  # over the mount's edge (and touching its side after, still fallen)
         elif (g.on_mount or (c.edge and g.contact_force > c.contact_force_n)) and (
                 g.contact_force > c.contact_force_n or g.depth > -self._gap(g.in_opening)):
             if self.state in (None, "FREE") or not self.searched:

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: dsub-008
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225604200000000, FREE]
+- [1767225604200000000, 1767225605900000000, ONSURFACE]
+- [1767225605900000000, 1767225628100000000, SEARCHING]
+- [1767225628100000000, 1767225635600000000, FALLEN]

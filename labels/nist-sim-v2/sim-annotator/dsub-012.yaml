@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: dsub-012
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605200000000, FREE]
+- [1767225605200000000, 1767225606800000000, ONSURFACE]
+- [1767225606800000000, 1767225619500000000, SEARCHING]
+- [1767225619500000000, 1767225626800000000, FALLEN]

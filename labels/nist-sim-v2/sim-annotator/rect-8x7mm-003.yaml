@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rect-8x7mm-003
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605100000000, FREE]
+- [1767225605100000000, 1767225607200000000, ONSURFACE]
+- [1767225607200000000, 1767225608100000000, SEARCHING]
+- [1767225608100000000, 1767225617900000000, ALIGNED]

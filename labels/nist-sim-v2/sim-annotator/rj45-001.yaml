@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rj45-001
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605200000000, FREE]
+- [1767225605200000000, 1767225607200000000, ONSURFACE]
+- [1767225607200000000, 1767225630100000000, SEARCHING]
+- [1767225630100000000, 1767225641000000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rj45-008
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225604800000000, FREE]
+- [1767225604800000000, 1767225606800000000, ONSURFACE]
+- [1767225606800000000, 1767225623700000000, SEARCHING]
+- [1767225623700000000, 1767225634300000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rj45-011
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225606500000000, FREE]
+- [1767225606500000000, 1767225608500000000, ONSURFACE]
+- [1767225608500000000, 1767225632600000000, SEARCHING]
+- [1767225632600000000, 1767225643400000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: round-12mm-011
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605700000000, FREE]
+- [1767225605700000000, 1767225607700000000, ONSURFACE]
+- [1767225607700000000, 1767225614000000000, ALIGNED]
+- [1767225614000000000, 1767225642400000000, SEARCHING]

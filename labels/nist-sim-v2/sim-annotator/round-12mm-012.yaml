@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: round-12mm-012
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225606000000000, FREE]
+- [1767225606000000000, 1767225607700000000, ONSURFACE]
+- [1767225607700000000, 1767225632400000000, SEARCHING]
+- [1767225632400000000, 1767225642000000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: usb-007
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225606100000000, FREE]
+- [1767225606100000000, 1767225607800000000, ONSURFACE]
+- [1767225607800000000, 1767225615500000000, SEARCHING]
+- [1767225615500000000, 1767225624000000000, FALLEN]

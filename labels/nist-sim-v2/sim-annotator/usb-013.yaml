@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: usb-013
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605100000000, FREE]
+- [1767225605100000000, 1767225607300000000, ONSURFACE]
+- [1767225607300000000, 1767225622000000000, ALIGNED]
+- [1767225622000000000, 1767225631300000000, FALLEN]

@@ -1,0 +1,10 @@
+format: nistbench-labels/1
+run_id: waterproof-003
+annotator: sim-annotator
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225604300000000, FREE]
+- [1767225604300000000, 1767225606100000000, ONSURFACE]
+- [1767225606100000000, 1767225641900000000, SEARCHING]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: dsub-010
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225606100000000, FREE]
+- [1767225606100000000, 1767225608100000000, ONSURFACE]
+- [1767225608100000000, 1767225622600000000, SEARCHING]
+- [1767225622600000000, 1767225631400000000, FALLEN]

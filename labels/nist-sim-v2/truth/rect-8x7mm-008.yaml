@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rect-8x7mm-008
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605500000000, FREE]
+- [1767225605500000000, 1767225607300000000, ONSURFACE]
+- [1767225607300000000, 1767225608600000000, SEARCHING]
+- [1767225608600000000, 1767225618600000000, ALIGNED]

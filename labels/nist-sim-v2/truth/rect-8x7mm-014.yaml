@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: rect-8x7mm-014
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225604600000000, FREE]
+- [1767225604600000000, 1767225606400000000, ONSURFACE]
+- [1767225606400000000, 1767225608800000000, SEARCHING]
+- [1767225608800000000, 1767225618300000000, ALIGNED]

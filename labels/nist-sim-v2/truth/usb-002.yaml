@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: usb-002
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225604700000000, FREE]
+- [1767225604700000000, 1767225606400000000, ONSURFACE]
+- [1767225606400000000, 1767225616500000000, SEARCHING]
+- [1767225616500000000, 1767225625100000000, FALLEN]

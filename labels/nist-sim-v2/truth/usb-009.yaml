@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: usb-009
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225604400000000, FREE]
+- [1767225604400000000, 1767225606100000000, ONSURFACE]
+- [1767225606100000000, 1767225616300000000, SEARCHING]
+- [1767225616300000000, 1767225624600000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: usb-012
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605600000000, FREE]
+- [1767225605600000000, 1767225607500000000, ONSURFACE]
+- [1767225607500000000, 1767225618600000000, SEARCHING]
+- [1767225618600000000, 1767225628200000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: usb-013
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225605300000000, FREE]
+- [1767225605300000000, 1767225607100000000, ONSURFACE]
+- [1767225607100000000, 1767225622100000000, SEARCHING]
+- [1767225622100000000, 1767225631300000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: waterproof-000
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225606000000000, FREE]
+- [1767225606000000000, 1767225607700000000, ONSURFACE]
+- [1767225607700000000, 1767225628000000000, SEARCHING]
+- [1767225628000000000, 1767225638300000000, FALLEN]

@@ -1,0 +1,11 @@
+format: nistbench-labels/1
+run_id: waterproof-008
+annotator: truth
+domain:
+  name: insertion
+  version: 1
+segments:  # [start_ns, end_ns, state]
+- [1767225600000000000, 1767225608800000000, FREE]
+- [1767225608800000000, 1767225609200000000, ALIGNED]
+- [1767225609200000000, 1767225614300000000, INSERTED]
+- [1767225614300000000, 1767225623000000000, FULLYINSERTED]
