@@ -2,7 +2,7 @@
 whose part slipped in the grasp (nist-sim-v2), the frames per ground-truth state, and the (state, primitive)
 pairs that occur against those the domain's actions allow.
 
-    python benchmarks/sim_outcomes.py data/nist-sim-v2-preview
+    python benchmarks/sim_outcomes.py data/nist-sim-v2
     python benchmarks/sim_outcomes.py data/nist-sim-v1
 
 Reads the runs' metadata (outcome and its reason), ground truth and primitives; writes nothing.
