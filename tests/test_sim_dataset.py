@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import re
 import shutil
@@ -200,3 +201,22 @@ def test_sim_options_with_the_scripted_source_are_refused(tmp_path):
     result = runner.invoke(app, ["record", "--source", "scripted", "--tasks", "usb", "--out", str(tmp_path / "s")])
     assert result.exit_code == 2 and "--tasks apply to --source sim only" in result.output
     assert not (tmp_path / "s").exists()
+
+
+def test_v2_same_seed_same_bytes_whatever_the_number_of_workers(tmp_path, domain):
+    """nist-sim-v2 (every v2 part on, the RJ45's latch included) is as deterministic as v1: two tasks recorded by
+    two workers and one task alone give the same bytes; the truth keeps to the domain's transitions and pairs."""
+    from nistbench.sim.dataset import v2_definition
+
+    d = quick(v2_definition()).replace(tasks=("rj45", "usb"))
+    record_dataset(tmp_path / "two", d, jobs=2)
+    record_dataset(tmp_path / "one", d.replace(tasks=("rj45",)), jobs=1)
+    assert (tmp_path / "one/runs/rj45-000.mcap").read_bytes() == (tmp_path / "two/runs/rj45-000.mcap").read_bytes()
+    config = json.loads(read_run(tmp_path / "two/runs/rj45-000.mcap").attachments["source_config.json"])
+    assert "latch" in config["setup"] and "latch" in config["config"]
+    table = frames(Dataset.open(tmp_path / "two"))
+    for state, action in zip(table.truth_state, table.action):
+        assert action in domain.state(state).actions, (state, action)
+    for _, g in table.groupby("run_id"):
+        s = g.truth_state.tolist()
+        assert all(domain.allows(a, b) for a, b in zip(s, s[1:]))
