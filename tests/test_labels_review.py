@@ -14,8 +14,8 @@ from typer.testing import CliRunner
 
 from nistbench.cli import app
 from nistbench.labels import from_truth
-from nistbench.labels.labelset import LabelError, LabelSet, read, write
 from nistbench.labels import review as rv
+from nistbench.labels.labelset import LabelError, LabelSet, read, write
 
 runner = CliRunner()
 

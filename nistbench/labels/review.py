@@ -15,9 +15,9 @@ order, each with a note of why (the model's state and belief, or what each annot
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-import json
 from pathlib import Path
 
 import numpy as np

@@ -9,9 +9,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from nistbench.errors import SimError
+from nistbench.sim.appearance import AppearanceConfig, AppearanceDraw, draw_appearance
 from nistbench.sim.policy import PolicyConfig
 from nistbench.sim.scene import Gains
-from nistbench.sim.appearance import AppearanceConfig, AppearanceDraw, draw_appearance
 from nistbench.sim.sensors import SensorsConfig, check_ranges, quat_multiply
 from nistbench.sim.truth import TruthConfig
 
