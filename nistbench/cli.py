@@ -446,8 +446,9 @@ def export(
 @app.command("import", cls=_Command,
              short_help="Import ROS bags (rosbag2 MCAP or SQLite3, ROS 1) as runs of a dataset, with a topic map.")
 def import_(
-    bags: Annotated[list[Path], typer.Argument(metavar="BAG", help="Bags, one run each: ROS 1 .bag files, "
-                                                                    "rosbag2 folders or bare .mcap files.")],
+    bags: Annotated[list[Path], typer.Argument(metavar="BAG", help="Bags (one run each, or the map's runs): ROS 1 "
+                                                                    ".bag files, rosbag2 folders or bare .mcap "
+                                                                    "files.")],
     map_path: Annotated[Optional[Path], typer.Option("--map", help="Topic map (YAML; docs/bring-your-own-bag.md).")]
     = None,
     out_dir: Annotated[Optional[Path], typer.Option("--out", help="Dataset folder to write (runs/, manifest, "
@@ -457,8 +458,8 @@ def import_(
     overwrite: Annotated[bool, typer.Option("--overwrite", show_default=False,
                                             help="Import again runs that exist.")] = False,
 ) -> None:
-    """Import ROS bags as runs of a dataset, one run per bag, reading the topics a map names (`--suggest-map`
-    prints one to start from)."""
+    """Import ROS bags as runs of a dataset, one run per bag or the runs the map cuts from it, reading the topics
+    a map names and copying the others (`--suggest-map` prints a map to start from)."""
     from nistbench.sources.bag import import_bags, suggest_map
     from nistbench.sources.bagmap import BagMap, MapError
 
@@ -472,12 +473,13 @@ def import_(
     try:
         bag_map = BagMap.load(map_path)
         _on_interrupt(f"runs imported into {out_dir} are kept; the same command resumes")
-        result = import_bags(bags, bag_map, out_dir, overwrite=overwrite, say=_say)
+        result = import_bags(bags, bag_map, out_dir, overwrite=overwrite,
+                             say=lambda line: out.print(line, soft_wrap=True, highlight=False))  # one line each
     except MapError as exc:  # one line per mistake
         for problem in exc.problems:
             _error("error:", f"{exc.path}: {problem}" if exc.path is not None else problem)
         raise typer.Exit(2) from None
-    out.print(f"imported {len(result.written)} bag(s), kept {len(result.kept)}, into {out_dir}")
+    out.print(f"imported {len(result.written)} run(s), kept {len(result.kept)}, into {out_dir}")
 
 
 @app.command(cls=_Command,

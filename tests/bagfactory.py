@@ -1,7 +1,8 @@
 """Bags written by rosbags' own writers (rosbag2 MCAP, rosbag2 SQLite3, ROS 1) for the import tests and the
 import benchmark: a wrench at 100 Hz, a TF tree (world -> base_link static, base_link -> tool0 moving on /tf,
 tool0 -> ft_sensor and -> camera_optical static), compressed or raw images, camera_info, joint states and a
-primitive String topic."""
+primitive String topic; optionally topics no map reads (a Float64, a PointStamped and a type of a package of its
+own) and a run marker topic (String or Bool)."""
 
 from __future__ import annotations
 
@@ -35,6 +36,12 @@ class BagSpec:
     unstamped_wrench: bool = False  # geometry_msgs/Wrench instead of WrenchStamped
     primitive_names: tuple[str, ...] = ()  # the String topic's values; default PRIMITIVES
     image_topic: str = ""  # default /camera/image_raw or /camera/image/compressed
+    unknown_topics: bool = False  # /gripper/width (Float64), /contact_point (PointStamped), /gripper/state (Gripper)
+    markers: tuple[tuple[float, object], ...] = ()  # (s from T0, value) on /task/active: String or Bool values
+
+
+GRIPPER = "nistbench_test/msg/Gripper"  # a type of a package of its own: in no type store
+GRIPPER_MSG = "std_msgs/Header header\nfloat64 width_m\nstring state\nuint8[] flags"
 
 
 PRIMITIVES = ("Prepare", "MakeContact", "Search", "Insert")
@@ -70,10 +77,12 @@ def write_bag(path: Path, kind: str, spec: BagSpec = BagSpec(), *, seed: int = 0
 
     ros1 = kind == "ros1"
     store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    if "tf2_msgs/msg/TFMessage" not in store.types:  # ROS 1's store lacks it; its definition is ROS 2's
-        from rosbags.typesys import get_types_from_msg
+    from rosbags.typesys import get_types_from_msg
 
+    if "tf2_msgs/msg/TFMessage" not in store.types:  # ROS 1's store lacks it; its definition is ROS 2's
         store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+    if spec.unknown_topics:
+        store.register(get_types_from_msg(GRIPPER_MSG, GRIPPER))
     T = store.types
     rng = np.random.default_rng(seed)
 
@@ -184,6 +193,21 @@ def write_bag(path: Path, kind: str, spec: BagSpec = BagSpec(), *, seed: int = 0
             t = T0_NS + int(i * spec.duration_s / len(names) * 1e9) + 7
             messages.append((t, "/controller/phase", T["std_msgs/msg/String"](data=name)))
             messages.append((t + 10**8, "/controller/phase", T["std_msgs/msg/String"](data=name)))  # repeated
+    if spec.unknown_topics:
+        for i in range(0, n, 5):  # 20 Hz
+            t = T0_NS + int(round(i * 1e9 / spec.wrench_hz))
+            width = T["std_msgs/msg/Float64"](data=float(rng.normal(0.02, 0.001)))
+            messages.append((t + 6000, "/gripper/width", width))
+            messages.append((t + 6100, "/contact_point", T["geometry_msgs/msg/PointStamped"](
+                header=header(t - 2000, "tool0"), point=T["geometry_msgs/msg/Point"](
+                    x=float(rng.normal()), y=float(rng.normal()), z=float(rng.normal())))))
+            if i % 20 == 0:  # 5 Hz
+                messages.append((t + 6200, "/gripper/state", T[GRIPPER](
+                    header=header(t, "gripper"), width_m=float(rng.normal(0.02, 0.001)),
+                    state=("open", "closed")[(i // 20) % 2], flags=rng.integers(0, 255, 3).astype(np.uint8))))
+    for t_s, value in spec.markers:
+        msg = (T["std_msgs/msg/Bool"](data=value) if isinstance(value, bool) else T["std_msgs/msg/String"](data=value))
+        messages.append((T0_NS + int(round(t_s * 1e9)) + 11, "/task/active", msg))
     types = {}
     for _, topic, msg in messages:
         types.setdefault(topic, msg.__msgtype__)

@@ -1,25 +1,31 @@
 """nistbench import: bags written by rosbags' own writers (rosbag2 MCAP, rosbag2 SQLite3, ROS 1) become runs whose
 every value equals what rosbags decodes from the source; the pose through TF matches an independent computation
 (hand-written quaternion algebra and slerp); info, doctor and the frames table accept the result; the suggested
-map of an unambiguous bag imports as is; bad input is one line per problem and writes nothing."""
+map of an unambiguous bag imports as is; the topics a map does not read are copied unchanged (an independent
+decoder, mcap_ros2, reads them back as rosbags decodes the source); a bag cut into runs by time or by a marker topic
+gives each run exactly the source's samples inside its span; a bag whose reader fails part-way imports what came
+before; bad input is one line per problem and writes nothing."""
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
+import pandas as pd
 import pytest
 import yaml
-from bagfactory import PRIMITIVES, STATIC, BagSpec, write_bag
+from bagfactory import GRIPPER, PRIMITIVES, STATIC, T0_NS, BagSpec, write_bag
 from typer.testing import CliRunner
 
 from nistbench.cli import app
 from nistbench.dataset import Dataset
 from nistbench.dataset.frames import frames
 from nistbench.recording import read_run
+from nistbench.sources.extras import read_extra
 
 runner = CliRunner()
 KINDS = ("mcap", "sqlite3", "ros1")
@@ -213,22 +219,27 @@ def test_info_doctor_and_frames_accept_the_dataset(work):
     assert np.isfinite(first[["fz_n", "x_m", "vx_mps"]].to_numpy(float)[1:]).all()
 
 
-def test_imported_runs_pass_rerun_mcap_check(work):
-    """An independent reader of the files: rerun-sdk's `rerun mcap check` (every channel, the extra one too)."""
+def _rerun_check(path: Path) -> str:
+    """rerun-sdk's `rerun mcap check` of a file (every channel decoded by its schema): its output, or a failure."""
     import os
     import subprocess
     import sys
 
-    root, _ = work
     exe = Path(sys.executable).parent / "rerun"
     exe = str(exe) if exe.exists() else shutil.which("rerun")
     assert exe, "the rerun binary (rerun-sdk) is neither beside python nor on PATH"
+    result = subprocess.run([exe, "mcap", "check", str(path)], capture_output=True, text=True, timeout=120,
+                            env={**os.environ, "RERUN_ANALYTICS": "false"})
+    assert result.returncode == 0, result.stdout + result.stderr
+    return result.stdout
+
+
+def test_imported_runs_pass_rerun_mcap_check(work):
+    """An independent reader of the files: rerun-sdk's `rerun mcap check` (every channel, the extra one too)."""
+    root, _ = work
     for kind in KINDS:
-        result = subprocess.run([exe, "mcap", "check", str(root / "ds" / "runs" / f"b-{kind}.mcap")],
-                                capture_output=True, text=True, timeout=120,
-                                env={**os.environ, "RERUN_ANALYTICS": "false"})
-        assert result.returncode == 0, result.stdout + result.stderr
-        assert "/joint_states" in result.stdout and "/robot/ee_pose" in result.stdout
+        output = _rerun_check(root / "ds" / "runs" / f"b-{kind}.mcap")
+        assert "/joint_states" in output and "/robot/ee_pose" in output
 
 
 def test_import_again_keeps_and_another_map_is_refused(work):
@@ -323,6 +334,189 @@ def test_suggested_map_of_an_ambiguous_bag_names_the_choices(tmp_path):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 2 and all(line.startswith("error: ") and "TODO" in line for line in lines), lines
     assert not (tmp_path / "ds").exists()
+
+
+# --- topics the map does not read: copied unchanged ----------------------------------------------------------
+
+UNKNOWN = {"/contact_point": "geometry_msgs/msg/PointStamped", "/gripper/state": GRIPPER,
+           "/gripper/width": "std_msgs/msg/Float64"}
+
+
+def _decoded(path: Path, topic: str) -> list:
+    """(log time, message) of a run's channel, decoded by mcap_ros2 from the channel's own schema text: a reader
+    that shares no code with rosbags."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(m.log_time, d) for _, _, m, d in reader.iter_decoded_messages(topics=[topic])]
+
+
+def _assert_same(decoded, source, where: str = "") -> None:
+    """Every field of an mcap_ros2 message equals the rosbags-decoded source's, exactly (a ROS 1 source's fields
+    that ROS 2 lacks, e.g. header.seq, aside)."""
+    for name in decoded.__slots__:
+        a, b = getattr(decoded, name), getattr(source, name)
+        if hasattr(a, "__slots__"):
+            _assert_same(a, b, f"{where}.{name}")
+        elif isinstance(a, list) and a and hasattr(a[0], "__slots__"):
+            assert len(a) == len(b), where
+            for k, (x, y) in enumerate(zip(a, b)):
+                _assert_same(x, y, f"{where}.{name}[{k}]")
+        elif isinstance(a, (bytes, list, np.ndarray)):
+            assert list(a) == np.asarray(b).tolist(), f"{where}.{name}"
+        else:
+            assert a == b, f"{where}.{name}: {a!r} != {b!r}"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_topics_the_map_does_not_read_are_copied_unchanged(tmp_path, kind):
+    """`extras: all` (the default): each topic the map does not read is an extra channel whose every message an
+    independent decoder reads back as rosbags decodes the source, at its header stamp (stamped types) or log time;
+    a ROS 1 bag's messages, a type of a package of its own among them, become ROS 2 CDR with ROS 2 definitions."""
+    bag = write_bag(tmp_path / _bag_name(kind, "u"), kind, BagSpec(duration_s=0.5, unknown_topics=True))
+    result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", MAP), "--out", tmp_path / "ds")
+    assert result.exit_code == 0, result.output
+    run = read_run(tmp_path / "ds" / "runs" / f"u-{kind}.mcap")
+    assert run.extra_topics == {"/joint_states": "sensor_msgs/msg/JointState", **UNKNOWN}
+    src = _source(bag)
+    for topic in UNKNOWN:
+        expected = [(_stamp(m) if hasattr(m, "header") else t, m) for t, m in src[topic]]
+        out = _decoded(run.path, topic)
+        assert len(out) == len(expected) > 0
+        assert [t for t, _ in out] == [t for t, _ in expected]
+        for (_, a), (_, b) in zip(out, expected):
+            _assert_same(a, b, topic)
+        assert [t for t, _ in read_extra(run, topic)] == [t for t, _ in expected]  # nistbench's own read-back
+    config = json.loads(run.attachments["source_config.json"])
+    assert config["extras"] == run.extra_topics and "4 topic(s) copied as extra channels" in run.info.notes
+    if kind == "ros1":
+        output = _rerun_check(run.path)
+        assert all(topic in output for topic in UNKNOWN)
+    # the suggested map copies them too, and says so
+    result = _import(bag, "--suggest-map")
+    (line,) = [x for x in result.stdout.splitlines() if x.startswith("extras:")]
+    assert yaml.safe_load(line) == {"extras": "all"} and ": /contact_point, /gripper/state, /gripper/width" in line
+
+
+def test_tf_is_copied_when_the_pose_is_a_topic(tmp_path):
+    bag = write_bag(tmp_path / "p.bag", "ros1", BagSpec(duration_s=0.3, pose_topic=True, joint_states=False))
+    m = {k: v for k, v in MAP.items() if k != "joint_states"} | {"pose": "/ee_pose"}
+    result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
+    assert result.exit_code == 0, result.output
+    run = read_run(tmp_path / "ds" / "runs" / "p.mcap")
+    assert run.extra_topics == {"/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage"}
+    src = _source(bag)
+    for topic in ("/tf", "/tf_static"):
+        out = _decoded(run.path, topic)
+        assert [t for t, _ in out] == [t for t, _ in src[topic]]  # a TFMessage has no header: the log times
+        for (_, a), (_, b) in zip(out, src[topic]):
+            _assert_same(a, b, topic)
+
+
+def test_extras_none_a_list_and_a_topic_not_in_the_bag(tmp_path):
+    bag = write_bag(tmp_path / "b-mcap", "mcap", BagSpec(duration_s=0.3, unknown_topics=True))
+    m = {k: v for k, v in MAP.items() if k != "joint_states"}
+    for extras, expected in (("none", {}), (["/gripper/width"], {"/gripper/width": "std_msgs/msg/Float64"})):
+        out = tmp_path / f"ds-{len(expected)}"
+        result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", {**m, "extras": extras}), "--out", out)
+        assert result.exit_code == 0, result.output
+        assert read_run(out / "runs" / "b-mcap.mcap").extra_topics == expected
+    (line,) = _refused(tmp_path, bag, {**m, "extras": ["/gripper/width", "/gripper/force"]})
+    assert "extras: topic /gripper/force is not in the bag (its topics: /camera/camera_info " in line
+    assert "/gripper/width (std_msgs/msg/Float64)" in line
+    (line,) = _refused(tmp_path, bag, {**m, "extras": ["/ft_sensor/wrench"]})
+    assert "extras: topic /ft_sensor/wrench is read by the map" in line
+    (line,) = _refused(tmp_path, bag, {**m, "extras": "some"})
+    assert "extras: all (every topic the map does not read), none, or a list of topics" in line
+    assert not (tmp_path / "out").exists()
+
+
+# --- runs cut from a bag ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["mcap", "ros1"])
+def test_a_bag_cut_in_two_by_time(work, tmp_path, kind):
+    """`runs: {by: time}`: each range one run of exactly the source's samples inside it (seconds from the bag's
+    start, start inclusive, end exclusive); the TF lookup and the derived twist are the whole bag's;
+    outcomes by run id; import.json records each run's span."""
+    root, bags = work
+    ranges = [[0.25, 0.9], [1.0, 1.75]]
+    m = {**MAP, "runs": {"by": "time", "ranges": ranges}, "outcome": {f"b-{kind}-001": "success"}}
+    result = _import(bags[kind], "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
+    assert result.exit_code == 0, result.output
+    assert "imported 2 run(s)" in result.stdout
+    src = _source(bags[kind])
+    assert min(t for messages in src.values() for t, _ in messages) == T0_NS  # the bag's start
+    whole = read_run(root / "ds" / "runs" / f"b-{kind}.mcap")
+    record = json.loads((tmp_path / "ds" / "import.json").read_text())["runs"]
+    assert sorted(record) == [f"b-{kind}-000", f"b-{kind}-001"]
+    for i, (a, b) in enumerate(ranges):
+        run_id = f"b-{kind}-{i:03d}"
+        lo, hi = T0_NS + round(a * 1e9), T0_NS + round(b * 1e9)
+        run = read_run(tmp_path / "ds" / "runs" / f"{run_id}.mcap")
+        wrench = [msg for _, msg in src["/ft_sensor/wrench"] if lo <= _stamp(msg) < hi]
+        assert run.wrench["t_ns"].tolist() == [_stamp(msg) for msg in wrench]
+        np.testing.assert_array_equal(run.wrench[["fx_n", "tz_nm"]].to_numpy(),
+                                      [[msg.wrench.force.x, msg.wrench.torque.z] for msg in wrench])
+        images = [msg for _, msg in src["/camera/image/compressed"] if lo <= _stamp(msg) < hi]
+        assert [bytes(d) for d in run.images["data"]] == [msg.data.tobytes() for msg in images]
+        joints = [_stamp(msg) for _, msg in src["/joint_states"] if lo <= _stamp(msg) < hi]
+        assert [t for t, _ in read_extra(run, "/joint_states")] == joints
+        changes = [(t, n) for t, n in zip(whole.primitive["t_ns"], whole.primitive["name"]) if lo <= t < hi]
+        assert list(zip(run.primitive["t_ns"], run.primitive["name"])) == changes
+        for stream in ("pose", "twist"):
+            part = whole.streams[stream][whole.streams[stream]["t_ns"].between(lo, hi - 1)]
+            pd.testing.assert_frame_equal(run.streams[stream].reset_index(drop=True), part.reset_index(drop=True))
+        assert record[run_id]["span"] == {"start_ns": lo, "end_ns": hi, "start_s": a, "end_s": b, "index": i,
+                                          "runs": 2}
+        assert run.info.outcome == ("success" if i == 1 else "unknown") and run.info.task == "round-12mm"
+        assert f"run {i + 1} of 2 cut from the bag: {a:.3f} to {b:.3f} s" in run.info.notes
+    result = _import(bags[kind], "--map", tmp_path / "m.yaml", "--out", tmp_path / "ds")
+    assert result.exit_code == 0 and "kept 2" in result.stdout, result.output
+
+
+@pytest.mark.parametrize("on, off", [("start", "stop"), (True, False)])
+def test_runs_by_a_marker_topic(tmp_path, on, off):
+    """`runs: {by: topic}`: a String start/stop or Bool true/false topic read as a level: a run from a start to the
+    next stop (repeats change nothing), the last one open to the bag's end; the marker topic is not copied."""
+    markers = ((0.1, on), (0.3, on), (0.8, off), (0.9, off), (1.2, on))
+    bag = write_bag(tmp_path / "k-mcap", "mcap", BagSpec(duration_s=1.5, markers=markers))
+    m = {**MAP, "runs": {"by": "topic", "topic": "/task/active"}}
+    result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
+    assert result.exit_code == 0, result.output
+    src = _source(bag)
+    marks = [t for t, _ in src["/task/active"]]  # a String / Bool has no header: its log time
+    for run_id, (lo, hi) in (("k-mcap-000", (marks[0], marks[2])), ("k-mcap-001", (marks[4], 2**63))):
+        run = read_run(tmp_path / "ds" / "runs" / f"{run_id}.mcap")
+        assert run.wrench["t_ns"].tolist() == [_stamp(msg) for _, msg in src["/ft_sensor/wrench"]
+                                               if lo <= _stamp(msg) < hi]
+        assert run.extra_topics == {"/joint_states": "sensor_msgs/msg/JointState"}
+    assert sorted(p.name for p in (tmp_path / "ds" / "runs").iterdir()) == ["k-mcap-000.mcap", "k-mcap-001.mcap"]
+
+
+def test_bad_runs_are_one_line_each(work, tmp_path):
+    _, bags = work
+    bag = bags["mcap"]
+
+    def runs(value) -> str:
+        (line,) = _refused(tmp_path, bag, {**MAP, "runs": value})
+        return line
+
+    line = runs({"by": "time", "ranges": [[0, 1], [5, 6]]})
+    assert "runs.ranges[1]: [5, 6] s is outside the bag, whose samples end at 1.990 s" in line
+    assert "runs.ranges: [0, 1] and [0.5, 1.5] overlap" in runs({"by": "time", "ranges": [[0, 1], [0.5, 1.5]]})
+    assert "runs.ranges[0]: start 1 s is not before its end 1 s" in runs({"by": "time", "ranges": [[1, 1]]})
+    assert "runs.ranges[0]: [-1, 1] starts before the bag" in runs({"by": "time", "ranges": [[-1, 1]]})
+    line = runs({"by": "time", "ranges": [[0, 0.002]]})
+    assert "run b-mcap-000 (0.000 to 0.002 s of the bag): twist: no samples in its span" in line  # derived: from 10 ms
+    assert "runs: topic /task/active is not in the bag" in runs({"by": "topic", "topic": "/task/active"})
+    assert "runs: {by: time, ranges:" in runs({"by": "phase"})
+    marked = write_bag(tmp_path / "b-mcap", "mcap", BagSpec(duration_s=0.3, markers=((0.1, "go"),)))
+    (line,) = _refused(tmp_path, marked, {**MAP, "runs": {"by": "topic", "topic": "/task/active"}})
+    assert "runs: topic /task/active message 0" in line and "is 'go'; a run marker is 'start' or 'stop'" in line
+    assert not (tmp_path / "out").exists()
 
 
 # --- bad input: one line each, nothing written -----------------------------------------------------------------
@@ -438,8 +632,11 @@ def test_map_round_trips_and_lists_every_mistake():
     m = BagMap.from_dict({"wrench": "/w", "pose": {"tf": {"parent": "board", "child": "tool0"}, "at": "tf"},
                           "twist": {"topic": "/t", "frame": "board"}, "image": {"topic": "/i", "jpeg_quality": 80},
                           "joint_states": "/j", "primitive": {"topic": "/p", "names": {"a": "Prepare"}},
-                          "outcome": {"r": "success"}, "task": "usb", "time": "log"})
+                          "outcome": {"r": "success"}, "task": "usb", "time": "log", "extras": ["/a", "/b"],
+                          "runs": {"by": "time", "ranges": [[0, 1.5], [2, 3]]}})
     assert BagMap.from_dict(m.to_dict()) == m
+    m = BagMap.from_dict({**m.to_dict(), "extras": "none", "runs": {"by": "topic", "topic": "/task/active"}})
+    assert BagMap.from_dict(m.to_dict()) == m and m.extras == "none" and m.runs.topic == "/task/active"
     with pytest.raises(MapError) as caught:
         BagMap.from_dict({"wrench": 3, "pose": {"tf": {"parent": "a"}}, "twist": "derive", "image": "camera",
                           "primitive": "none", "outcome": "won", "version": 2, "jpeg": 1})
@@ -450,14 +647,17 @@ def test_map_round_trips_and_lists_every_mistake():
         assert any(expected in p for p in problems), (expected, problems)
 
 
-@pytest.mark.parametrize("kind", ["mcap", "ros1"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_a_truncated_bag_is_one_line(work, tmp_path, kind):
+    """A bag cut short loses what rosbags opens it by (the MCAP summary and footer, the ROS 1 index, SQLite's pages
+    of the messages table): every kind is refused when it opens, with nothing written (a bag whose reader fails
+    part-way imports its intact part: test_a_bag_damaged_part_way_imports_its_intact_part)."""
     _, bags = work
     source = bags[kind]
     bag = tmp_path / source.name
     if source.is_dir():
         shutil.copytree(source, bag)
-        data = next(bag.glob("*.mcap"))
+        data = next(p for p in bag.iterdir() if p.suffix in (".mcap", ".db3"))
     else:
         shutil.copy(source, bag)
         data = bag
@@ -465,6 +665,82 @@ def test_a_truncated_bag_is_one_line(work, tmp_path, kind):
         f.truncate(data.stat().st_size // 2)
     (line,) = _refused(tmp_path, bag, MAP)
     assert f"{bag}: rosbags cannot open the bag" in line
+    assert not (tmp_path / "out").exists()
+
+
+def _damage_mcap_chunk(bag: Path, k: int) -> int:
+    """Give chunk ``k`` of the bag's MCAP file a wrong checksum (rosbags' writer leaves 0, none; a reader checks any
+    other value); returns the chunk's first log time."""
+    from mcap.reader import make_reader
+
+    data = next(bag.glob("*.mcap"))
+    with open(data, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 2, "the bag should span two chunks"
+    with open(data, "r+b") as f:
+        f.seek(chunks[k].chunk_start_offset + 1 + 8 + 8 + 8 + 8)  # opcode, length, start, end, uncompressed size
+        f.write((1).to_bytes(4, "little"))  # the uncompressed CRC
+    return chunks[k].message_start_time
+
+
+def _damage_ros1_record(bag: Path) -> int:
+    """Make the middle message record of a ROS 1 bag an index record (the reader refuses it where its index names
+    a message); returns that message's log time."""
+    raw = bytearray(bag.read_bytes())
+    marks = [m.start() for m in re.finditer(re.escape(b"\x04\x00\x00\x00op=\x02"), raw)]
+    i = marks[len(marks) // 2]
+    raw[i + 7] = 0x04  # IDXDATA
+    j = raw.index(b"time=", i) + 5  # the header's next fields: conn, then time (sec, nsec: uint32 each)
+    t_ns = int.from_bytes(raw[j:j + 4], "little") * 10**9 + int.from_bytes(raw[j + 4:j + 8], "little")
+    bag.write_bytes(bytes(raw))
+    return t_ns
+
+
+@pytest.mark.parametrize("kind", ["mcap", "ros1"])
+def test_a_bag_damaged_part_way_imports_its_intact_part(tmp_path, kind):
+    """Where rosbags' reader fails part-way (an MCAP chunk that fails its checksum, a ROS 1 record that is not the
+    message its index names), the run holds exactly the source's messages before it, the import says in one line
+    what was lost, and so do the run's notes and import.json. (A damaged SQLite3 file is refused when it opens.)"""
+    spec = BagSpec(duration_s=3.0, raw_images="rgb8", width=160, height=120)  # over rosbags' 1 MiB MCAP chunks
+    source = write_bag(tmp_path / _bag_name(kind, "src"), kind, spec)
+    src = _source(source)
+    total = sum(len(v) for v in src.values())
+    bag = tmp_path / _bag_name(kind)
+    if kind == "mcap":
+        shutil.copytree(source, bag)
+        cut_ns = _damage_mcap_chunk(bag, 1)
+    else:
+        shutil.copy(source, bag)
+        cut_ns = _damage_ros1_record(bag)
+    m = {**MAP, "image": "/camera/image_raw"}
+    result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
+    assert result.exit_code == 0, result.output
+    intact = sum(t < cut_ns for v in src.values() for t, _ in v)
+    assert 0 < intact < total
+    (warning,) = [line for line in result.stdout.splitlines() if line.startswith("warning:")]
+    assert f"{bag}: the bag cannot be read after" in warning
+    assert f"{total - intact} of its {total} messages after that are unreadable" in warning
+    run = read_run(tmp_path / "ds" / "runs" / f"b-{kind}.mcap")
+    wrench = [m_ for t, m_ in src["/ft_sensor/wrench"] if t < cut_ns]
+    assert run.wrench["t_ns"].tolist() == [_stamp(m_) for m_ in wrench]
+    np.testing.assert_array_equal(run.wrench["fx_n"].to_numpy(), [m_.wrench.force.x for m_ in wrench])
+    assert run.images["t_ns"].tolist() == [_stamp(m_) for t, m_ in src["/camera/image_raw"] if t < cut_ns]
+    joints = [_stamp(m_) for t, m_ in src["/joint_states"] if t < cut_ns]
+    assert [t for t, _ in read_extra(run, "/joint_states")] == joints
+    line = warning.split(": ", 2)[2]
+    assert line in run.info.notes
+    assert json.loads((tmp_path / "ds" / "import.json").read_text())["runs"][f"b-{kind}"]["damage"] == line
+    assert runner.invoke(app, ["doctor", str(run.path)]).exit_code == 0
+
+
+def test_a_bag_damaged_before_its_first_message_is_one_line(tmp_path):
+    source = write_bag(tmp_path / "src-mcap", "mcap", BagSpec(duration_s=3.0, raw_images="rgb8", width=160,
+                                                              height=120))
+    bag = tmp_path / "b-mcap"
+    shutil.copytree(source, bag)
+    _damage_mcap_chunk(bag, 0)
+    (line,) = _refused(tmp_path, bag, {**MAP, "image": "/camera/image_raw"})
+    assert f"{bag}: rosbags cannot read the bag's messages: Chunk checksum mismatch." in line
     assert not (tmp_path / "out").exists()
 
 

@@ -1,11 +1,13 @@
-"""``nistbench import``: ROS bags (rosbag2 MCAP, rosbag2 SQLite3, ROS 1) to runs of a dataset, one run per bag.
+"""``nistbench import``: ROS bags (rosbag2 MCAP, rosbag2 SQLite3, ROS 1) to runs of a dataset, one run per bag or
+several cut from one bag.
 
 The ``rosbags`` library reads and decodes the bag (no ROS install); a topic map (:mod:`nistbench.sources.bagmap`)
-says which topic feeds which stream. Two passes over the bag: the first reads and checks every stream but the
-images (topics and types, time order, NaN, the TF path, primitive names, :func:`read_bag`); the second reads,
-checks and encodes the images as it hands every message to the :class:`~nistbench.recording.Recorder` with the
-stamp clock, at its sample time, in time order (:func:`write_run`), so the Recorder's writer thread compresses
-while the bag is read and no image is held in memory. Any error removes the half-written file. The streams:
+says which topic feeds which stream. Two passes over the bag: the first reads and checks every stream of the whole
+bag, of the images and the copied topics only their times (topics and types, time order, NaN, the TF path,
+primitive names, :func:`read_bag`); the second, once per run, reads, checks and encodes the images and copies the
+extra topics as it hands every message to the :class:`~nistbench.recording.Recorder` with the stamp clock, at its
+sample time (:func:`write_run`), so the Recorder's writer thread compresses while the bag is read and no image
+or copied message is held in memory. Any error removes the half-written file. The streams:
 
 * wrench, pose (``PoseStamped``), twist (``TwistStamped``/``Twist``): the values as decoded, frame ids as the
   headers say (an unstamped type: the map's ``frame``, else the format's frame);
@@ -18,13 +20,24 @@ while the bag is read and no image is held in memory. Any error removes the half
   frames (PNG, grayscale JPEG) encoded once to colour JPEG at the map's quality;
 * camera_info: the bag's first message, bytes as in the bag (a ROS 1 message converted to ROS 2 CDR), written at
   the run's first sample time;
-* joint states: every message as ROS 2 CDR on an extra channel of the bag's topic (``Run.extra_topics``);
+* joint states and the extra topics (the map's ``extras``: by default every topic the map does not read): every
+  message as ROS 2 CDR with its type's definition on an extra channel of the bag's topic
+  (:mod:`nistbench.sources.extras`, ``Run.extra_topics``), at its sample time;
 * primitive: each change of the ``String`` topic's value (renamed by ``names``), which must be an action of the
   domain; with ``primitive: none`` the channel has no messages and no frame has a primitive.
 
 Times: ``time: header`` uses each stamped message's header.stamp (log time for unstamped types), ``time: log``
-the bag's log (receive) times. The run starts at its first sample; the outcome and task come from the map (the
-task defaults to the bag's name, as does the run id).
+the bag's log (receive) times. The outcome and task come from the map (the task defaults to the bag's name).
+
+Runs (the map's ``runs``, :func:`run_spans`): by default the whole bag is one run, its id the bag's name. Cut by
+time or by a marker topic, the k-th run is ``<bag name>-<kkk>`` (``-000``, ``-001``, ...) and spans
+start <= t < end; every stream is read and derived (the TF lookup, the derived twist) over the whole bag, and
+each run gets the samples inside its span (:func:`cut_run`). A run starts at its first sample.
+
+A bag whose reader fails part-way (:func:`damage_errors`: a chunk that fails its checksum or does not decompress,
+a record that does not parse) is imported up to the last message read intact: the runs hold what came before,
+the import says in one line what was lost and so do the runs' notes. A bag that rosbags cannot open (a
+truncated one: its index or summary is at its end) or whose first message is unreadable is refused.
 """
 
 from __future__ import annotations
@@ -39,11 +52,22 @@ from pathlib import Path
 
 import numpy as np
 
-from nistbench.sources.bagmap import TF_TOPICS, TF_TYPE, TYPES, BagError, BagMap, TfLookup
+from nistbench.sources.bagmap import (
+    TF_TOPICS,
+    TF_TYPE,
+    TYPES,
+    BagError,
+    BagMap,
+    RunsByTime,
+    RunsByTopic,
+    TfLookup,
+)
+from nistbench.sources.extras import Ros2Copy
 from nistbench.sources.tf import TfTree
 
-IMPORT_FILE = "import.json"  # DATASET/import.json: the bag and map of every imported run
+IMPORT_FILE = "import.json"  # DATASET/import.json: the bag, map and span of every imported run
 _RUN_ID_BAD = re.compile(r"[^A-Za-z0-9_.+-]+")
+_END = 2**63 - 1  # after every sample time
 
 
 # --- opening a bag -----------------------------------------------------------------------------------------
@@ -158,11 +182,56 @@ class Samples:
     values: np.ndarray
     frames: list[str]
 
+    def inside(self, start_ns: int, end_ns: int) -> Samples:
+        """The samples at start_ns <= t < end_ns."""
+        keep = (self.t_ns >= start_ns) & (self.t_ns < end_ns)
+        return Samples(self.topic, self.t_ns[keep], self.values[keep], [f for f, k in zip(self.frames, keep) if k])
+
 
 @dataclass
-class BagRun:
-    """What one run gets from its bag besides the images, read and checked (the first pass); the images are
-    read, checked and written in the second (:func:`write_run`), which fills ``frames`` and ``images_encoded``."""
+class Times:
+    """The log times ``log_ns`` (N,) and sample times ``t_ns`` (N,) of one topic's messages, in the bag's order."""
+
+    log_ns: np.ndarray
+    t_ns: np.ndarray
+
+    def inside(self, start_ns: int, end_ns: int) -> Times:
+        """The messages whose sample time is start_ns <= t < end_ns."""
+        keep = (self.t_ns >= start_ns) & (self.t_ns < end_ns)
+        return Times(self.log_ns[keep], self.t_ns[keep])
+
+
+@dataclass
+class Extra:
+    """A topic copied unchanged as an extra channel: its type, the type's ``ros2msg`` text, its messages' times
+    (the messages themselves are read again when the run is written)."""
+
+    msgtype: str
+    definition: str
+    times: Times
+
+
+@dataclass(frozen=True)
+class Damage:
+    """Where the bag's reader failed: after the message at log time ``after_ns`` (``after_s`` from the bag's
+    start, of its ``duration_s``), ``lost`` of the ``total`` messages of the read topics unread, and why."""
+
+    after_ns: int
+    after_s: float
+    duration_s: float
+    lost: int
+    total: int
+    error: str
+
+    def line(self) -> str:
+        return (f"the bag cannot be read after {self.after_s:.3f} s of its {self.duration_s:.3f} s ({self.error}): "
+                f"imported what came before; {self.lost} of its {self.total} messages after that are unreadable")
+
+
+@dataclass
+class BagData:
+    """The first pass over a whole bag: every stream read and checked, of the images and the copied topics only
+    their times, the run markers; ``damage`` where the reader failed part-way."""
 
     bag: Path
     kind: str
@@ -171,23 +240,98 @@ class BagRun:
     twist: Samples
     twist_derived: bool
     image_topic: str
-    first_image_ns: int
+    images: Times
     camera_info: bytes | None  # ROS 2 CDR of sensor_msgs/msg/CameraInfo
     camera_size: tuple[int, int] | None  # its (width, height)
-    extras: dict[str, tuple[str, str, list[tuple[int, bytes]]]] = field(default_factory=dict)
-    # topic -> (type, ros2msg text, [(t_ns, CDR)])
-    primitives: list[tuple[int, str]] = field(default_factory=list)
-    use_header: bool = True
+    extras: dict[str, Extra]  # topic -> what is copied; the joint states first
+    primitives: list[tuple[int, str]]
+    markers: list[tuple[int, object]]  # (t_ns, value) of the `runs: {by: topic}` topic
+    use_header: bool
+    ros2: Ros2Copy
+    origin_ns: int  # the bag's start: its first message's log time (the origin of `runs: {by: time}` ranges)
+    damage: Damage | None = None
+    skipped: list[str] = field(default_factory=list)  # `extras: all` topics not copied, each with why
+
+    @property
+    def start_ns(self) -> int:
+        """The first sample time of any stream."""
+        return min(_firsts(self.wrench, self.pose, self.twist, self.images.t_ns, self.primitives, self.extras))
+
+    @property
+    def end_ns(self) -> int:
+        """The last sample time of any stream."""
+        lasts = [int(s.t_ns[-1]) for s in (self.wrench, self.pose, self.twist) if len(s.t_ns)]
+        lasts.append(int(self.images.t_ns.max()))
+        lasts += [self.primitives[-1][0]] if self.primitives else []
+        lasts += [int(e.times.t_ns.max()) for e in self.extras.values() if len(e.times.t_ns)]
+        return max(lasts)
+
+
+@dataclass(frozen=True)
+class Span:
+    """One run's part of a bag: the samples at ``start_ns`` <= t < ``end_ns``; ``index`` its number among the
+    bag's ``count`` runs (None: the whole bag is the run); ``origin_ns`` the bag's start (its first message's log
+    time)."""
+
+    run_id: str
+    start_ns: int
+    end_ns: int
+    origin_ns: int
+    index: int | None = None
+    count: int = 1
+
+    def seconds(self) -> tuple[float, float]:
+        """(start, end) in seconds from the bag's start."""
+        return (self.start_ns - self.origin_ns) / 1e9, (self.end_ns - self.origin_ns) / 1e9
+
+    def to_dict(self) -> dict:
+        start_s, end_s = self.seconds()
+        return {"start_ns": self.start_ns, "end_ns": self.end_ns, "start_s": start_s, "end_s": end_s,
+                "index": self.index, "runs": self.count}
+
+
+@dataclass
+class BagRun:
+    """One run's part of its bag's first pass (:func:`cut_run`); the second pass (:func:`write_run`) fills
+    ``frames`` and ``images_encoded``."""
+
+    bag: Path
+    kind: str
+    span: Span
+    wrench: Samples
+    pose: Samples
+    twist: Samples
+    twist_derived: bool
+    image_topic: str
+    images: Times
+    camera_info: bytes | None
+    camera_size: tuple[int, int] | None
+    extras: dict[str, Extra]
+    primitives: list[tuple[int, str]]
+    use_header: bool
+    ros2: Ros2Copy
+    damage: Damage | None = None
+    skipped: list[str] = field(default_factory=list)
     frames: int = 0
     images_encoded: int = 0
 
     @property
     def start_ns(self) -> int:
-        firsts = [s.t_ns[0] for s in (self.wrench, self.pose, self.twist) if len(s.t_ns)]
-        firsts.append(self.first_image_ns)
-        firsts += [self.primitives[0][0]] if self.primitives else []
-        firsts += [m[0][0] for _, _, m in self.extras.values() if m]
-        return int(min(firsts))
+        return min(_firsts(self.wrench, self.pose, self.twist, self.images.t_ns, self.primitives, self.extras))
+
+    @property
+    def log_range(self) -> tuple[int, int]:
+        """[first, last + 1) log time of the run's images and copied messages: what the second pass reads."""
+        logs = [self.images.log_ns] + [e.times.log_ns for e in self.extras.values() if len(e.times.log_ns)]
+        return int(min(a.min() for a in logs)), int(max(a.max() for a in logs)) + 1
+
+
+def _firsts(wrench: Samples, pose: Samples, twist: Samples, image_t: np.ndarray, primitives, extras) -> list[int]:
+    firsts = [int(s.t_ns[0]) for s in (wrench, pose, twist) if len(s.t_ns)]
+    firsts += [int(image_t.min())] if len(image_t) else []
+    firsts += [primitives[0][0]] if primitives else []
+    firsts += [int(e.times.t_ns.min()) for e in extras.values() if len(e.times.t_ns)]
+    return firsts
 
 
 def _stamp_ns(msg) -> int:
@@ -222,24 +366,41 @@ class _Stream:
         return Samples(self.topic, np.asarray(self.t, dtype=np.int64), values, self.frames)
 
 
-def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagRun:
+def damage_errors() -> tuple[type[BaseException], ...]:
+    """What rosbags' readers raise part-way through damaged data: their ReaderError (ROS 1: a record or header
+    that does not parse, a short read; rosbag2 MCAP: a chunk that fails its checksum or size, a short read), zstd's
+    error on an MCAP chunk that does not decompress, SQLite's on a damaged database page. Anything else raised
+    while reading is not damage to skip past, and refuses the bag."""
+    import apsw
+    from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+    from rosbags.rosbag2 import ReaderError as Ros2ReaderError
+
+    try:
+        from compression.zstd import ZstdError  # Python 3.14 on, what rosbags uses there
+    except ImportError:
+        from backports.zstd import ZstdError
+    return Ros1ReaderError, Ros2ReaderError, ZstdError, apsw.CorruptError
+
+
+def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagData:
     """The first pass over the opened bag ``reader`` (of the bag at ``path``): read and check every stream
-    ``bag_map`` takes from it but the images, of which only the first is read (:class:`BagError` /
-    :class:`MapError`, one line, naming the bag)."""
+    ``bag_map`` takes from the whole bag, of the images and the copied topics only their times
+    (:class:`BagError` / :class:`MapError`, one line, naming the bag). Where the reader fails part-way
+    (:func:`damage_errors`), what came before is kept and ``damage`` says where."""
     from nistbench.recording.schema import BOARD_FRAME, SENSOR_FRAME
 
     kind = bag_kind(path)
     topics = bag_topics(reader)
     bag_map.check_topics(topics, bag=path)
     use_header = bag_map.time == "header"
-    by_topic = {c.topic: c for c in reader.connections}
-    handlers: dict[int, Callable] = {}
+    ros2 = Ros2Copy(reader)
+    handlers: dict[int, tuple[bool, Callable]] = {}  # connection id -> (decode the message first, handler)
     conns = []
 
-    def want(topic: str, handler: Callable) -> None:
+    def want(topic: str, handler: Callable, decode: bool = True) -> None:
         for c in reader.connections:
             if c.topic == topic:
-                handlers[c.id] = handler
+                handlers[c.id] = (decode, handler)
                 conns.append(c)
 
     def time_of(msg, log_ns: int) -> int:
@@ -285,25 +446,35 @@ def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagRun:
         twist = _Stream(bag_map.twist.topic, bag_map.twist.frame or BOARD_FRAME)
         want(bag_map.twist.topic, vector_pair(twist, bag_map.twist.frame, "twist", "linear", "angular"))
 
+    image_log: list[int] = []
+    image_t: list[int] = []
+
+    def on_image(msg, log_ns, raw, conn):
+        image_log.append(int(log_ns))
+        image_t.append(int(log_ns) if msg is None else time_of(msg, log_ns))
+
+    want(bag_map.image.topic, on_image, decode=use_header)
+
     camera: list = []
 
     def on_camera_info(msg, log_ns, raw, conn):
         if not camera:
-            camera.append((_cdr(reader, conn, raw, msg), (int(msg.width), int(msg.height))))
+            camera.append((ros2.cdr(conn.msgtype, raw, msg), (int(msg.width), int(msg.height))))
 
     if bag_map.camera_info is not None:
         want(bag_map.camera_info.topic, on_camera_info)
 
-    extras: dict[str, tuple[str, str, list[tuple[int, bytes]]]] = {}
-    if bag_map.joint_states is not None:
-        topic = bag_map.joint_states.topic
-        msgtype = topics[topic]
-        extras[topic] = (msgtype, _definition(reader, by_topic[topic]), [])
+    extras, skipped = _extras(reader, ros2, bag_map, topics, path)
+    extra_times: dict[str, tuple[list[int], list[int]]] = {topic: ([], []) for topic in extras}
+    for topic, (msgtype, _) in extras.items():
+        stamped = use_header and ros2.has_header(msgtype)
 
-        def on_extra(msg, log_ns, raw, conn):
-            extras[conn.topic][2].append((time_of(msg, log_ns), _cdr(reader, conn, raw, msg)))
+        def on_extra(msg, log_ns, raw, conn, stamped=stamped):
+            logs, times = extra_times[conn.topic]
+            logs.append(int(log_ns))
+            times.append(_stamp_ns(msg) if stamped else int(log_ns))
 
-        want(topic, on_extra)
+        want(topic, on_extra, decode=stamped)
 
     primitive_raw: list[tuple[int, str]] = []
     if bag_map.primitive is not None:
@@ -312,19 +483,14 @@ def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagRun:
 
         want(bag_map.primitive.topic, on_primitive)
 
-    deserialize = reader.deserialize
-    first_image = None
-    try:
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            handlers[conn.id](deserialize(raw, conn.msgtype), log_ns, raw, conn)
-        image_conns = [c for c in reader.connections if c.topic == bag_map.image.topic]
-        for conn, log_ns, raw in reader.messages(connections=image_conns):
-            first_image = time_of(deserialize(raw, conn.msgtype), log_ns)
-            break
-    except BagError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - a damaged bag: rosbags' errors, struct/zstd errors
-        raise BagError(f"rosbags cannot read the bag's messages: {exc}", path=path) from None
+    markers: list[tuple[int, object]] = []
+    if isinstance(bag_map.runs, RunsByTopic):
+        def on_marker(msg, log_ns, raw, conn):
+            markers.append((time_of(msg, log_ns), msg.data))
+
+        want(bag_map.runs.topic, on_marker)
+
+    damage = _read(reader, conns, handlers, path)
 
     wrench_s = wrench.samples(6)
     _check_samples("wrench", wrench_s, path)
@@ -342,26 +508,90 @@ def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagRun:
     else:
         twist_s = twist.samples(6)
         _check_samples("twist", twist_s, path)
-    for name in ("wrench", "pose", "twist", "image"):
-        count = (first_image is not None) if name == "image" else len({"wrench": wrench_s, "pose": pose_s,
-                                                                        "twist": twist_s}[name].t_ns)
+    images = Times(np.array(image_log, dtype=np.int64), np.array(image_t, dtype=np.int64))
+    _check_times("image", bag_map.image.topic, images.t_ns, path)
+    lost = f" (before {damage.line()})" if damage else ""
+    for name, count in (("wrench", len(wrench_s.t_ns)), ("pose", len(pose_s.t_ns)), ("twist", len(twist_s.t_ns)),
+                        ("image", len(images.t_ns))):
         if count == 0:
-            raise BagError(f"{name}: no samples from the bag (a run needs every one of wrench, pose, twist, image)",
-                           path=path)
+            raise BagError(f"{name}: no samples from the bag{lost} (a run needs every one of wrench, pose, twist, "
+                           "image)", path=path)
     camera_info, camera_size = camera[0] if camera else (None, None)
-    for topic, (_, _, messages) in extras.items():
-        _check_times("joint_states", topic, np.array([t for t, _ in messages], dtype=np.int64), path)
+    kept: dict[str, Extra] = {}
+    for topic, (msgtype, definition) in extras.items():
+        logs, times = extra_times[topic]
+        kept[topic] = Extra(msgtype, definition, Times(np.array(logs, dtype=np.int64), np.array(times, dtype=np.int64)))
+        _check_times("joint_states" if bag_map.joint_states and topic == bag_map.joint_states.topic else "extras",
+                     topic, kept[topic].times.t_ns, path, also="or leave the topic out of `extras: [topic, ...]`")
     primitives = _primitives(primitive_raw, bag_map, domain, path)
-    return BagRun(path, kind, wrench_s, pose_s, twist_s, twist is None, bag_map.image.topic, first_image,
-                  camera_info, camera_size, extras, primitives, use_header)
+    if markers:
+        _check_times("runs", bag_map.runs.topic, np.array([t for t, _ in markers], dtype=np.int64), path)
+    return BagData(path, kind, wrench_s, pose_s, twist_s, twist is None, bag_map.image.topic, images, camera_info,
+                   camera_size, kept, primitives, markers, use_header, ros2, int(reader.start_time), damage, skipped)
 
 
-def _check_times(stream: str, topic: str, t_ns: np.ndarray, bag: Path) -> None:
+def _extras(reader, ros2: Ros2Copy, bag_map: BagMap, topics: dict[str, str],
+            bag: Path) -> tuple[dict[str, tuple[str, str]], list[str]]:
+    """topic -> (type, ros2msg text) of every topic copied as an extra channel (the joint states first), and the
+    `extras: all` topics that cannot be (a type the bag does not define), each with why."""
+    wanted = ([bag_map.joint_states.topic] if bag_map.joint_states is not None else []) + \
+        bag_map.extra_topics(topics)
+    out: dict[str, tuple[str, str]] = {}
+    skipped: list[str] = []
+    for topic in wanted:
+        types = sorted({c.msgtype for c in reader.connections if c.topic == topic})
+        if len(types) > 1:
+            raise BagError(f"extras: topic {topic} has {len(types)} types ({', '.join(types)}) and a channel one; "
+                           "leave it out with `extras: [topic, ...]`", path=bag)
+        if not ros2.has_type(types[0]):
+            if bag_map.extras == "all" and not (bag_map.joint_states and topic == bag_map.joint_states.topic):
+                skipped.append(f"{topic} ({types[0]}, which the bag does not define)")
+                continue
+            raise BagError(f"extras: topic {topic} is {types[0]}, which the bag does not define: it cannot be "
+                           "copied decodably", path=bag)
+        out[topic] = (types[0], ros2.definition(types[0]))
+    return out, skipped
+
+
+def _read(reader, conns: list, handlers: dict[int, tuple[bool, Callable]], bag: Path) -> Damage | None:
+    """Hand every message of ``conns`` to its handler, in the bag's order; where the reader fails part-way
+    (:func:`damage_errors`), stop and say where. Nothing read at all, or any other error, is a :class:`BagError`."""
+    errors = damage_errors()
+    deserialize = reader.deserialize
+    messages = reader.messages(connections=conns)
+    count, last = 0, None
+    while True:
+        try:
+            conn, log_ns, raw = next(messages)
+        except StopIteration:
+            return None
+        except errors as exc:
+            if last is None:
+                raise BagError(f"rosbags cannot read the bag's messages: {exc}", path=bag) from None
+            total = sum(c.msgcount for c in conns)
+            return Damage(last, (last - reader.start_time) / 1e9, reader.duration / 1e9, total - count, total,
+                          f"{type(exc).__name__}: {exc}")
+        except Exception as exc:  # noqa: BLE001 - rosbags' own failures on a bag it opened: one line
+            raise BagError(f"rosbags cannot read the bag's messages: {exc}", path=bag) from None
+        decode, handler = handlers[conn.id]
+        try:
+            handler(deserialize(raw, conn.msgtype) if decode else None, log_ns, raw, conn)
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a message that does not decode (rosbags', struct errors)
+            raise BagError(f"rosbags cannot decode message {count} (topic {conn.topic}, log time {log_ns} ns): "
+                           f"{exc}", path=bag) from None
+        count += 1
+        last = int(log_ns)
+
+
+def _check_times(stream: str, topic: str, t_ns: np.ndarray, bag: Path, *, also: str = "") -> None:
     back = np.flatnonzero(np.diff(t_ns) < 0)
     if len(back):
         i = int(back[0]) + 1
         raise BagError(f"{stream}: topic {topic} goes back in time at message {i} ({t_ns[i]} ns after "
-                       f"{t_ns[i - 1]} ns); `time: log` in the map imports by the bag's log times", path=bag)
+                       f"{t_ns[i - 1]} ns); `time: log` in the map imports by the bag's log times"
+                       + (f", {also}" if also else ""), path=bag)
 
 
 def _check_samples(stream: str, s: Samples, bag: Path) -> None:
@@ -476,102 +706,145 @@ def _primitives(raw: list[tuple[int, str]], bag_map: BagMap, domain, bag: Path) 
     return out
 
 
-# --- ROS 2 CDR of kept messages ------------------------------------------------------------------------------
+# --- runs cut from a bag -------------------------------------------------------------------------------------
 
 
-_ROS2_STORE = None
+def run_spans(data: BagData, bag_map: BagMap, name: str) -> list[Span]:
+    """The spans of the runs the bag ``data`` (named ``name``: :func:`run_id_of`) gives under the map's ``runs``:
+
+    * none: the whole bag, one run with the bag's name as its id;
+    * ``by: time``: each range [start_s, end_s) in seconds from the bag's start (its first message's log time,
+      where ``ros2 bag info``, ``rosbag info`` and Foxglove's timeline start), on the map's ``time`` clock; run ids
+      ``<name>-000``, ``<name>-001``, ... in the ranges' order; a range that starts after the bag's last sample is
+      refused (one that ends after it ends with the bag);
+    * ``by: topic``: the marker topic read as a level: a run starts at a ``start`` (String) / ``true`` (Bool)
+      message while none is open and ends, exclusive, at the next ``stop`` / ``false``; a run still open at the
+      end ends after the bag's last sample; a value that is neither is refused.
+    """
+    origin, last = data.origin_ns, data.end_ns
+    runs = bag_map.runs
+    if runs is None:
+        return [Span(name, data.start_ns, last + 1, origin)]
+    if isinstance(runs, RunsByTime):
+        spans = []
+        for i, (start_s, end_s) in enumerate(runs.ranges):
+            start, end = origin + round(start_s * 1e9), origin + round(end_s * 1e9)
+            if start > last:
+                lost = f", up to where it can be read ({data.damage.line()})" if data.damage else ""
+                raise BagError(f"runs.ranges[{i}]: [{start_s:g}, {end_s:g}] s is outside the bag, whose samples "
+                               f"end at {(last - origin) / 1e9:.3f} s{lost}", path=data.bag)
+            spans.append(Span(f"{name}-{i:03d}", start, end, origin, i, len(runs.ranges)))
+        return spans
+    bounds: list[tuple[int, int]] = []
+    opened = None
+    for k, (t, value) in enumerate(data.markers):
+        if value in ("start", True):
+            opened = t if opened is None else opened
+        elif value in ("stop", False):
+            if opened is not None:
+                bounds.append((opened, t))
+            opened = None
+        else:
+            raise BagError(f"runs: topic {runs.topic} message {k} (t {t} ns) is {value!r}; a run marker is 'start' "
+                           "or 'stop' (String), true or false (Bool)", path=data.bag)
+    if opened is not None:
+        bounds.append((opened, last + 1))
+    if not bounds:
+        raise BagError(f"runs: topic {runs.topic} starts no run ({len(data.markers)} messages; a run starts at "
+                       "'start' (String) or true (Bool))", path=data.bag)
+    return [Span(f"{name}-{i:03d}", a, b, origin, i, len(bounds)) for i, (a, b) in enumerate(bounds)]
 
 
-def _ros2_store():
-    global _ROS2_STORE
-    if _ROS2_STORE is None:
-        from rosbags.typesys import Stores, get_typestore
-
-        _ROS2_STORE = get_typestore(Stores.ROS2_HUMBLE)
-    return _ROS2_STORE
-
-
-def _definition(reader, conn) -> str:
-    """The ``ros2msg`` text of a connection's type, as rosbag2 writes it."""
-    if reader.is2:
-        return reader.typestore.generate_msgdef(conn.msgtype, ros_version=2)[0]
-    store = _ros2_store()
-    if conn.msgtype not in store.types:
-        raise BagError(f"topic {conn.topic}: ROS 1 type {conn.msgtype} has no ROS 2 counterpart to keep it as")
-    return store.generate_msgdef(conn.msgtype, ros_version=2)[0]
-
-
-def _cdr(reader, conn, raw, msg) -> bytes:
-    """The message as ROS 2 CDR: a rosbag2 message's bytes as they are; a ROS 1 message migrated to the ROS 2
-    type of its name (the header's ``seq`` dropped, ``K`` to ``k`` and so on) and serialized."""
-    if reader.is2:
-        return bytes(raw)
-    from rosbags.convert.converter import migrate_message
-
-    store = _ros2_store()
-    migrated = migrate_message(reader.typestore, store, conn.msgtype, conn.msgtype, _MIGRATION_CACHE, msg)
-    return bytes(store.serialize_cdr(migrated, conn.msgtype))
-
-
-_MIGRATION_CACHE: dict = {}
+def cut_run(data: BagData, span: Span) -> BagRun:
+    """The samples of ``data`` inside ``span`` (each stream read and derived over the whole bag, then cut); a
+    span without a sample of wrench, pose, twist or image is refused."""
+    a, b = span.start_ns, span.end_ns
+    run = BagRun(data.bag, data.kind, span, data.wrench.inside(a, b), data.pose.inside(a, b),
+                 data.twist.inside(a, b), data.twist_derived, data.image_topic, data.images.inside(a, b),
+                 data.camera_info, data.camera_size,
+                 {topic: Extra(e.msgtype, e.definition, e.times.inside(a, b)) for topic, e in data.extras.items()},
+                 [(t, p) for t, p in data.primitives if a <= t < b], data.use_header, data.ros2, data.damage,
+                 data.skipped)
+    for name, count in (("wrench", len(run.wrench.t_ns)), ("pose", len(run.pose.t_ns)),
+                        ("twist", len(run.twist.t_ns)), ("image", len(run.images.t_ns))):
+        if count == 0:
+            start_s, end_s = span.seconds()
+            raise BagError(f"run {span.run_id} ({start_s:.3f} to {end_s:.3f} s of the bag): {name}: no samples in "
+                           "its span (a run needs every one of wrench, pose, twist, image)", path=data.bag)
+    return run
 
 
 # --- writing a run -------------------------------------------------------------------------------------------
 
 
 def source_config(run: BagRun, bag_map: BagMap) -> dict:
-    """What ``source_config.json`` of an imported run holds: the bag, the map, what was derived or encoded."""
+    """What ``source_config.json`` of an imported run holds: the bag, the map, the run's span, what was derived,
+    encoded or copied, what was lost."""
     return {
         "source": "import",
         "bag": run.bag.name,
         "bag_kind": run.kind,
         "map": bag_map.to_dict(),
+        "span": run.span.to_dict(),
         "twist": "derived: backward differences of the pose" if run.twist_derived else f"topic {run.twist.topic}",
         "pose": (f"TF lookup {bag_map.pose.parent} -> {bag_map.pose.child} at the {bag_map.pose.at} times"
                  if isinstance(bag_map.pose, TfLookup) else f"topic {run.pose.topic}"),
         "primitive": None if bag_map.primitive is None else bag_map.primitive.topic,
         "image": (f"topic {run.image_topic}: JPEG frames kept as they are, other frames encoded once to JPEG at "
                   f"quality {bag_map.jpeg_quality} (the run's notes count them)"),
+        "extras": {topic: e.msgtype for topic, e in run.extras.items()},
+        "extras_not_copied": run.skipped,
+        "damage": run.damage.line() if run.damage else None,
     }
 
 
 def notes_of(run: BagRun, bag_map: BagMap) -> str:
     parts = [f"imported from {run.bag.name} ({run.kind})"]
+    if run.span.index is not None:
+        start_s, end_s = run.span.seconds()
+        parts.append(f"run {run.span.index + 1} of {run.span.count} cut from the bag: {start_s:.3f} to "
+                     f"{end_s:.3f} s")
     if run.twist_derived:
         parts.append("twist derived from the pose (backward differences)")
     if bag_map.primitive is None:
         parts.append("no primitive")
     if run.images_encoded:
         parts.append(f"{run.images_encoded} image(s) encoded to JPEG")
+    if run.extras:
+        parts.append(f"{len(run.extras)} topic(s) copied as extra channels")
+    if run.skipped:
+        parts.append(f"not copied: {', '.join(run.skipped)}")
+    if run.damage:
+        parts.append(run.damage.line())
     return "; ".join(parts)
 
 
-def write_run(reader, run: BagRun, path: str | Path, *, run_id: str, bag_map: BagMap, domain,
-              overwrite: bool = False) -> Path:
-    """The second pass: write ``run`` through the Recorder to ``path`` (``RUN.mcap``), reading, checking and
-    encoding the images from the opened bag ``reader`` as they come, so that the Recorder's writer thread
-    compresses while the bag is read. Every message goes in time order (by stream within one time: wrench,
-    pose, twist, image, primitive, extras). On any error no file is left."""
+def write_run(reader, run: BagRun, path: str | Path, *, bag_map: BagMap, domain, overwrite: bool = False) -> Path:
+    """The second pass: write ``run`` through the Recorder to ``path`` (``RUN.mcap``), reading the run's images
+    and copied messages from the opened bag ``reader`` as they come (the images checked and encoded), so that
+    the Recorder's writer thread compresses while the bag is read. The wrench, pose, twist and primitive go in
+    time order, each image and copied message in the bag's order after every one of them up to its time (by
+    stream within one time: wrench, pose, twist, image, primitive, extras). On any error no file is left."""
     from nistbench.recording import Recorder, RunInfo, jpeg, partial_path
     from nistbench.recording.schema import CAMERA_FRAME
 
     path = Path(path)
-    info = RunInfo(run_id=run_id, task=bag_map.task or run_id, source="robot" if run.kind == "ros1" else "ros2bag",
-                   start_time_ns=run.start_ns, notes=notes_of(run, bag_map))
-    extra_channels = {topic: (msgtype, text) for topic, (msgtype, text, _) in run.extras.items()}
+    run_id = run.span.run_id
+    info = RunInfo(run_id=run_id, task=bag_map.task or run_id_of(run.bag),
+                   source="robot" if run.kind == "ros1" else "ros2bag", start_time_ns=run.start_ns,
+                   notes=notes_of(run, bag_map))
+    extra_channels = {topic: (e.msgtype, e.definition) for topic, e in run.extras.items()}
     events = [(s.t_ns, k) for k, s in enumerate((run.wrench, run.pose, run.twist))]
     events.append((np.array([t for t, _ in run.primitives], dtype=np.int64), 4))
-    extra_lists = [m for _, _, m in run.extras.values()]
-    for j, messages in enumerate(extra_lists):
-        events.append((np.array([t for t, _ in messages], dtype=np.int64), 5 + j))
     t_all = np.concatenate([t for t, _ in events])
     kind_all = np.concatenate([np.full(len(t), k, dtype=np.int64) for t, k in events])
     index_all = np.concatenate([np.arange(len(t), dtype=np.int64) for t, _ in events])
     order = np.lexsort((kind_all, t_all))
     times, kinds, indices = t_all[order].tolist(), kind_all[order].tolist(), index_all[order].tolist()
-    extra_topics = list(run.extras)
-    image_conns = [c for c in reader.connections if c.topic == run.image_topic]
-    deserialize = reader.deserialize
+    ros2, start, end = run.ros2, run.span.start_ns, run.span.end_ns
+    stamped = {topic: run.use_header and ros2.has_header(e.msgtype) for topic, e in run.extras.items()}
+    conns = [c for c in reader.connections if c.topic == run.image_topic or c.topic in run.extras]
+    deserialize, is2 = reader.deserialize, reader.is2
     try:
         with Recorder(path, run=info, domain=domain, clock="stamp", overwrite=overwrite,
                       jpeg_quality=bag_map.jpeg_quality, source_config=source_config(run, bag_map),
@@ -582,10 +855,10 @@ def write_run(reader, run: BagRun, path: str | Path, *, run_id: str, bag_map: Ba
             w_frames, p_frames, tw_frames = run.wrench.frames, run.pose.frames, run.twist.frames
             done = 0
 
-            def write_until(t_image: int) -> None:
-                """Every sample before the image at ``t_image`` (at its time: the streams listed before it)."""
+            def write_until(t_ns: int, before: int) -> None:
+                """Every sample before ``t_ns`` and, at ``t_ns``, those of the streams numbered below ``before``."""
                 nonlocal done
-                while done < len(times) and (times[done] < t_image or (times[done] == t_image and kinds[done] < 3)):
+                while done < len(times) and (times[done] < t_ns or (times[done] == t_ns and kinds[done] < before)):
                     t, k, i = times[done], kinds[done], indices[done]
                     if k == 0:
                         rec.wrench(t, w[i][:3], w[i][3:], frame_id=w_frames[i])
@@ -593,23 +866,31 @@ def write_run(reader, run: BagRun, path: str | Path, *, run_id: str, bag_map: Ba
                         rec.pose(t, p[i][:3], p[i][3:], frame_id=p_frames[i])
                     elif k == 2:
                         rec.twist(t, tw[i][:3], tw[i][3:], frame_id=tw_frames[i])
-                    elif k == 4:
-                        rec.primitive(t, run.primitives[i][1])
                     else:
-                        rec.write_serialized(extra_topics[k - 5], t, extra_lists[k - 5][i][1])
+                        rec.primitive(t, run.primitives[i][1])
                     done += 1
 
             size, last = run.camera_size, None
-            messages = reader.messages(connections=image_conns)
+            first_log, stop_log = run.log_range
+            messages = reader.messages(connections=conns, start=first_log, stop=stop_log)
             while True:
                 try:
                     conn, log_ns, raw = next(messages)
-                    msg = deserialize(raw, conn.msgtype)
+                    image = conn.topic == run.image_topic
+                    msg = deserialize(raw, conn.msgtype) if image or not is2 or stamped[conn.topic] else None
                 except StopIteration:
                     break
                 except Exception as exc:  # noqa: BLE001 - a damaged bag: rosbags' errors, struct/zstd errors
                     raise BagError(f"rosbags cannot read the bag's messages: {exc}", path=run.bag) from None
+                if not image:
+                    t = _stamp_ns(msg) if stamped[conn.topic] else int(log_ns)
+                    if start <= t < end:
+                        write_until(t, 5)
+                        rec.write_serialized(conn.topic, t, ros2.cdr(conn.msgtype, raw, msg))
+                    continue
                 t = _time_of(msg, log_ns, run.use_header)
+                if not start <= t < end:
+                    continue
                 where = f"image: topic {run.image_topic} message {run.frames} (t {t} ns)"
                 if last is not None and t < last:
                     raise BagError(f"{where} goes back in time ({t} ns after {last} ns); `time: log` in the map "
@@ -623,12 +904,12 @@ def write_run(reader, run: BagRun, path: str | Path, *, run_id: str, bag_map: Ba
                     first = "camera_info" if run.camera_size is not None else "first image"
                     raise BagError(f"{where} is {header.width}x{header.height} pixels, its {first} "
                                    f"{size[0]}x{size[1]}: every frame of a run has one size", path=run.bag)
-                write_until(t)
+                write_until(t, 3)
                 rec.image(t, data, frame_id=msg.header.frame_id or CAMERA_FRAME)
                 run.frames += 1
                 run.images_encoded += encoded
                 last = t
-            write_until(2**63 - 1)
+            write_until(_END, 5)
             rec.set_outcome(bag_map.outcome_of(run_id), notes=notes_of(run, bag_map))
     except BaseException:
         partial_path(path).unlink(missing_ok=True)
@@ -638,18 +919,10 @@ def write_run(reader, run: BagRun, path: str | Path, *, run_id: str, bag_map: Ba
     return path
 
 
-def import_bag(bag: str | Path, path: str | Path, *, run_id: str, bag_map: BagMap, domain=None,
-               overwrite: bool = False) -> BagRun:
-    """Import the bag at ``bag`` as the run ``run_id`` at ``path``: :func:`read_bag`, then :func:`write_run`.
-    Returns what was imported."""
-    from nistbench.domain import load_domain
-
-    bag = Path(bag)
-    domain = domain or load_domain()
-    with open_bag(bag) as reader:
-        run = read_bag(reader, bag, bag_map, domain=domain)
-        write_run(reader, run, path, run_id=run_id, bag_map=bag_map, domain=domain, overwrite=overwrite)
-    return run
+def read_runs(reader, bag: Path, bag_map: BagMap, *, domain) -> tuple[BagData, list[BagRun]]:
+    """The first pass over the opened bag (:func:`read_bag`) and the runs cut from it, every one checked."""
+    data = read_bag(reader, bag, bag_map, domain=domain)
+    return data, [cut_run(data, span) for span in run_spans(data, bag_map, run_id_of(bag))]
 
 
 # --- a dataset of imported runs ------------------------------------------------------------------------------
@@ -702,10 +975,12 @@ def check_output_folder(out_dir: Path) -> dict:
 
 def import_bags(bags: Sequence[str | Path], bag_map: BagMap, out_dir: str | Path, *, overwrite: bool = False,
                 say: Callable[[str], None] | None = None) -> ImportResult:
-    """Import each bag as one run of the dataset ``out_dir`` (``runs/<run_id>.mcap``, the manifest, and
-    ``import.json`` recording each run's bag and map). The folder is locked throughout. A run already imported
-    from the same bag files with the same map is kept; one of another bag or map is refused unless
-    ``overwrite``. Every bag is read and checked before its run is written, so a refused bag writes nothing."""
+    """Import each bag as the runs the map cuts from it (one by default) into the dataset ``out_dir``
+    (``runs/<run_id>.mcap``, the manifest, and ``import.json`` recording each run's bag, map and span). The
+    folder is locked throughout. A run already imported from the same bag files with the same map is kept (a bag
+    all of whose runs are is not read again); one of another bag or map is refused unless ``overwrite``. Every
+    bag is read and all its runs checked before the first is written, so a refused bag writes nothing. A bag
+    whose reader fails part-way is imported up to there, and ``say`` tells what was lost."""
     from nistbench.atomic import write_atomic
     from nistbench.dataset import Dataset
     from nistbench.dataset.manifest import run_path
@@ -715,41 +990,69 @@ def import_bags(bags: Sequence[str | Path], bag_map: BagMap, out_dir: str | Path
 
     out_dir = Path(out_dir)
     bags = [Path(b) for b in bags]
-    ids = [run_id_of(b) for b in bags]
+    names = [run_id_of(b) for b in bags]
     seen: dict[str, Path] = {}
-    for bag, run_id in zip(bags, ids):
-        if run_id in seen:
-            raise BagError(f"bags {seen[run_id]} and {bag} give the same run id {run_id!r}; rename one")
-        seen[run_id] = bag
+    for bag, name in zip(bags, names):
+        if name in seen:
+            raise BagError(f"bags {seen[name]} and {bag} give the same run id {name!r}; rename one")
+        seen[name] = bag
     say = say or (lambda message: None)
     check_output_folder(out_dir)  # before the lock creates the folder
     domain = load_domain()
     written, kept = [], []
+    owner: dict[str, Path] = {}  # run id -> its bag: runs cut from two bags must not share an id either
     with folder_lock(out_dir):
         record = check_output_folder(out_dir)
-        for bag, run_id in zip(bags, ids):
-            entry = {"bag": str(bag.resolve()), "fingerprint": _bag_fingerprint(bag), "map": bag_map.to_dict()}
-            path = run_path(out_dir, run_id)
-            old = record["runs"].get(run_id)
-            if path.exists() and not overwrite:
-                if old is not None and old["fingerprint"] == entry["fingerprint"] and old["map"] == entry["map"]:
+        for bag in bags:
+            source = {"bag": str(bag.resolve()), "fingerprint": _bag_fingerprint(bag), "map": bag_map.to_dict()}
+
+            def same(entry: dict | None, source: dict = source) -> bool:
+                """Whether a run's import record is of this bag's files and this map."""
+                return entry is not None and all(entry.get(k) == v for k, v in source.items())
+
+            before = [r for r, entry in record["runs"].items() if same(entry)]
+            if before and not overwrite and all(run_path(out_dir, r).exists() for r in before):
+                for run_id in sorted(before):
                     kept.append(run_id)
                     say(f"kept {run_id} (imported before from the same bag and map)")
-                    continue
-                raise BagError(f"run {run_id} exists, imported from another bag or map; --overwrite imports it "
-                               "again", path=path)
-            partial_path(path).unlink(missing_ok=True)  # a dead import's leftover: the folder is locked
-            run = import_bag(bag, path, run_id=run_id, bag_map=bag_map, domain=domain, overwrite=True)
-            record["runs"][run_id] = entry
-            write_atomic(out_dir / IMPORT_FILE, json.dumps(record, indent=2, sort_keys=True) + "\n")
-            written.append(run_id)
-            say(f"imported {bag} -> {path} ({run.frames} frames, {(run.wrench.t_ns[-1] - run.wrench.t_ns[0]) / 1e9:.1f} s"
-                f"{', twist derived' if run.twist_derived else ''}"
-                f"{', no primitive' if bag_map.primitive is None else ''})")
+                continue
+            with open_bag(bag) as reader:
+                data, runs = read_runs(reader, bag, bag_map, domain=domain)
+                todo = []
+                for run in runs:
+                    run_id, path = run.span.run_id, run_path(out_dir, run.span.run_id)
+                    if run_id in owner and owner[run_id] != bag:
+                        raise BagError(f"bags {owner[run_id]} and {bag} give the same run id {run_id!r}; rename one")
+                    owner[run_id] = bag
+                    if path.exists() and not overwrite:
+                        if same(record["runs"].get(run_id)):
+                            kept.append(run_id)
+                            say(f"kept {run_id} (imported before from the same bag and map)")
+                            continue
+                        raise BagError(f"run {run_id} exists, imported from another bag or map; --overwrite imports "
+                                       "it again", path=path)
+                    todo.append(run)
+                if data.damage and todo:
+                    say(f"warning: {bag}: {data.damage.line()}")
+                for run in todo:
+                    run_id, path = run.span.run_id, run_path(out_dir, run.span.run_id)
+                    partial_path(path).unlink(missing_ok=True)  # a dead import's leftover: the folder is locked
+                    write_run(reader, run, path, bag_map=bag_map, domain=domain, overwrite=True)
+                    record["runs"][run_id] = {**source, "span": run.span.to_dict(),
+                                              **({"damage": run.damage.line()} if run.damage else {})}
+                    write_atomic(out_dir / IMPORT_FILE, json.dumps(record, indent=2, sort_keys=True) + "\n")
+                    written.append(run_id)
+                    cut = ""
+                    if run.span.index is not None:
+                        start_s, end_s = run.span.seconds()
+                        cut = f" [{start_s:.3f}, {end_s:.3f}) s"
+                    say(f"imported {bag}{cut} -> {path} ({run.frames} frames, "
+                        f"{(run.wrench.t_ns[-1] - run.wrench.t_ns[0]) / 1e9:.1f} s"
+                        f"{', twist derived' if run.twist_derived else ''}"
+                        f"{', no primitive' if bag_map.primitive is None else ''}"
+                        f"{f', {len(run.extras)} extra topic(s)' if run.extras else ''})")
         Dataset.open(out_dir)  # the manifest
     return ImportResult(written, kept)
-
-
 
 
 # --- a suggested map -----------------------------------------------------------------------------------------
@@ -878,22 +1181,34 @@ def suggest_map(path: str | Path) -> str:
                      f"{', '.join(found)}")
     else:
         stream("primitive", "none", "no String topic: the run has no primitive")
+    used = {topic for topic, _ in picks.values() if topic}
+    if not picks["pose"][0] and tree.edges and len(tree.roots) == 1:
+        used |= wanted  # the TF lookup reads /tf and /tf_static
+    copied = sorted(set(topics) - used)
+    stream("extras", "all", "the topics the map does not read, copied unchanged as extra channels: "
+           + (", ".join(copied) if copied else "none in this bag"))
     return "\n".join(lines) + "\n"
 
 
 __all__ = [
     "IMPORT_FILE",
+    "BagData",
     "BagRun",
+    "Damage",
     "ImportResult",
+    "Span",
     "bag_kind",
     "bag_topics",
     "check_output_folder",
+    "cut_run",
+    "damage_errors",
     "derive_twist",
-    "import_bag",
     "import_bags",
     "open_bag",
     "read_bag",
+    "read_runs",
     "run_id_of",
+    "run_spans",
     "suggest_map",
     "write_run",
 ]

@@ -13,6 +13,8 @@ A map is a YAML file (``docs/bring-your-own-bag.md`` documents every key)::
     camera_info: /camera/camera_info                        # optional; a stream's value may be its topic
     joint_states: /joint_states                             # optional; kept as an extra channel
     primitive: none             # or {topic: /controller/phase, names: {approach: MakeContact}} (String)
+    extras: all                 # the topics the map does not read, copied unchanged; none; or [topic, ...]
+    runs: {by: time, ranges: [[0, 30], [30, 60]]}           # optional; or {by: topic, topic: /task/active}
 
 ``BagMap.from_dict`` checks the map alone (keys, values), ``BagMap.check_topics`` against a bag's topics; each
 collects every mistake as one line (:class:`MapError`), so a map is fixed in one pass.
@@ -20,6 +22,7 @@ collects every mistake as one line (:class:`MapError`), so a map is fixed in one
 
 from __future__ import annotations
 
+import itertools
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +32,7 @@ import yaml
 
 from nistbench.errors import NistbenchError
 from nistbench.recording.metadata import OUTCOMES
+from nistbench.recording.schema import CHANNEL_BY_TOPIC
 
 
 class BagError(NistbenchError):
@@ -48,6 +52,7 @@ class MapError(BagError):
 MAP_VERSION = 1
 TF_TOPICS = ("/tf", "/tf_static")
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+MARKER_TYPES = ("std_msgs/msg/String", "std_msgs/msg/Bool")  # what a `runs: {by: topic}` marker topic is
 TYPES: dict[str, tuple[str, ...]] = {  # what each stream reads, stamped type first
     "wrench": ("geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Wrench"),
     "pose": ("geometry_msgs/msg/PoseStamped",),
@@ -59,7 +64,7 @@ TYPES: dict[str, tuple[str, ...]] = {  # what each stream reads, stamped type fi
 }
 IMPORT_OUTCOMES = tuple(o for o in OUTCOMES if o != "incomplete")  # incomplete: a run its recorder did not close
 _KEYS = ("version", "task", "outcome", "time", "wrench", "pose", "twist", "image", "camera_info", "joint_states",
-         "primitive")
+         "primitive", "extras", "runs")
 _STREAM_KEYS = {"wrench": ("topic", "frame"), "pose": ("topic", "tf", "at"), "twist": ("topic", "frame"),
                 "image": ("topic", "jpeg_quality"), "camera_info": ("topic",), "joint_states": ("topic",),
                 "primitive": ("topic", "names")}
@@ -93,9 +98,28 @@ class PrimitiveTopic:
 
 
 @dataclass(frozen=True)
+class RunsByTime:
+    """Runs cut from a bag by time: each ``(start_s, end_s)`` of ``ranges`` one run, of the samples at
+    start <= t < end, in seconds from the bag's start (its first message's log time), on the map's ``time``
+    clock."""
+
+    ranges: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
+class RunsByTopic:
+    """Runs bracketed by a marker ``topic`` (std_msgs String or Bool, read as a level): a run starts at a message
+    ``start`` (String) or ``true`` (Bool) while no run is open and ends, exclusive, at the next ``stop`` / ``false``
+    (a run still open ends after the bag's last sample); repeated values change nothing."""
+
+    topic: str
+
+
+@dataclass(frozen=True)
 class BagMap:
     """A parsed, checked topic map. ``twist=None`` derives the twist from the pose; ``primitive=None`` records
-    no primitive (the channel is there, with no messages)."""
+    no primitive (the channel is there, with no messages); ``extras`` is ``all``, ``none`` or the topics to copy
+    unchanged as extra channels; ``runs=None`` makes the whole bag one run."""
 
     wrench: Topic
     pose: Topic | TfLookup
@@ -108,6 +132,8 @@ class BagMap:
     outcome: str | dict[str, str] = "unknown"
     time: str = "header"
     jpeg_quality: int = 90
+    extras: str | tuple[str, ...] = "all"
+    runs: RunsByTime | RunsByTopic | None = None
     version: int = MAP_VERSION
 
     # --- reading ------------------------------------------------------------------------------------------
@@ -186,6 +212,20 @@ class BagMap:
                 problems.append(f"image.jpeg_quality: an integer from 1 to 100, got {q!r}")
             else:
                 kwargs["jpeg_quality"] = q
+        extras = data.get("extras", "all")
+        if extras in ("all", "none"):
+            kwargs["extras"] = extras
+        elif isinstance(extras, list) and extras and all(isinstance(t, str) and t.startswith("/") for t in extras):
+            if len(set(extras)) != len(extras):
+                problems.append(f"extras: a topic is listed twice in {extras!r}")
+            kwargs["extras"] = tuple(extras)
+        else:
+            problems.append(f"extras: all (every topic the map does not read), none, or a list of topics starting "
+                            f"with '/', got {extras!r}")
+        if data.get("runs") is not None:
+            runs = _runs(data["runs"], problems)
+            if runs is not None:
+                kwargs["runs"] = runs
         if problems:
             raise MapError(problems, path=path)
         return cls(**kwargs)
@@ -209,8 +249,47 @@ class BagMap:
             for t in tf:
                 if topics[t] != TF_TYPE:
                     problems.append(f"pose: topic {t} is {topics[t]}, not {TF_TYPE}")
+        if isinstance(self.runs, RunsByTopic):
+            marker = self.runs.topic
+            if marker not in topics:
+                problems.append(f"runs: topic {marker} is not in the bag (its topics: {listing})")
+            elif topics[marker] not in MARKER_TYPES:
+                problems.append(f"runs: topic {marker} is {topics[marker]}; a run marker is "
+                                f"{' or '.join(MARKER_TYPES)}")
+        used = self.used_topics(topics)
+        if isinstance(self.extras, tuple):
+            for t in self.extras:
+                if t not in topics:
+                    problems.append(f"extras: topic {t} is not in the bag (its topics: {listing})")
+                elif t in used:
+                    problems.append(f"extras: topic {t} is read by the map; extras copies topics the map does "
+                                    "not read")
+        for t in self.extra_topics(topics):
+            if t in CHANNEL_BY_TOPIC:
+                problems.append(f"extras: topic {t} of the bag is a topic of nistbench's format; leave it out "
+                                "with `extras: [topic, ...]` or `extras: none`")
         if problems:
             raise MapError(problems, path=bag)
+
+    def used_topics(self, topics: dict[str, str]) -> set[str]:
+        """The topics of the bag (``topics``: topic -> type) the map reads: its streams' topics, /tf and
+        /tf_static for a TF lookup, the run marker topic."""
+        used = {source.topic for _, source in self.sources()}
+        if isinstance(self.pose, TfLookup):
+            used.update(t for t in TF_TOPICS if t in topics)
+        if isinstance(self.runs, RunsByTopic):
+            used.add(self.runs.topic)
+        return used
+
+    def extra_topics(self, topics: dict[str, str]) -> list[str]:
+        """The bag's topics copied unchanged as extra channels: every topic the map does not read (``all``, in
+        name order), none, or the listed ones."""
+        if self.extras == "none":
+            return []
+        if self.extras == "all":
+            used = self.used_topics(topics)
+            return sorted(t for t in topics if t not in used)
+        return list(self.extras)
 
     def sources(self) -> list[tuple[str, Topic | PrimitiveTopic]]:
         """(stream, source) of every stream read from a topic of its own."""
@@ -247,6 +326,11 @@ class BagMap:
         out["primitive"] = ("none" if self.primitive is None else
                             {"topic": self.primitive.topic, **({"names": self.primitive.names}
                                                                if self.primitive.names else {})})
+        out["extras"] = list(self.extras) if isinstance(self.extras, tuple) else self.extras
+        if isinstance(self.runs, RunsByTime):
+            out["runs"] = {"by": "time", "ranges": [list(r) for r in self.runs.ranges]}
+        elif isinstance(self.runs, RunsByTopic):
+            out["runs"] = {"by": "topic", "topic": self.runs.topic}
         return out
 
 
@@ -310,3 +394,45 @@ def _stream(key: str, value: Any, problems: list[str]):
             names = {}
         return PrimitiveTopic(topic, dict(names))
     return Topic(topic, frame)
+
+
+def _runs(value: Any, problems: list[str]) -> RunsByTime | RunsByTopic | None:
+    """The ``runs`` entry: ``{by: time, ranges: [[start_s, end_s], ...]}`` or ``{by: topic, topic: TOPIC}``."""
+    by = value.get("by") if isinstance(value, dict) else None
+    if by not in ("time", "topic"):
+        problems.append(f"runs: {{by: time, ranges: [[start_s, end_s], ...]}} or {{by: topic, topic: TOPIC}}, "
+                        f"got {value!r}")
+        return None
+    keys = ("by", "ranges") if by == "time" else ("by", "topic")
+    for k in value:
+        if k not in keys:
+            problems.append(f"runs: unknown key {k!r} for `by: {by}` (keys: {', '.join(keys)})")
+    if by == "topic":
+        topic = value.get("topic")
+        if not isinstance(topic, str) or not topic.startswith("/"):
+            problems.append(f"runs.topic: a topic name starting with '/', got {topic!r}")
+            return None
+        return RunsByTopic(topic)
+    ranges = value.get("ranges")
+    if not isinstance(ranges, list) or not ranges:
+        problems.append(f"runs.ranges: a list of [start_s, end_s] pairs, got {ranges!r}")
+        return None
+    out: list[tuple[float, float]] = []
+    for i, r in enumerate(ranges):
+        if not isinstance(r, list) or len(r) != 2 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                             for x in r):
+            problems.append(f"runs.ranges[{i}]: a pair [start_s, end_s] of seconds, got {r!r}")
+        elif r[0] < 0:
+            problems.append(f"runs.ranges[{i}]: {r!r} starts before the bag (seconds from its start, from 0)")
+        elif r[0] >= r[1]:
+            problems.append(f"runs.ranges[{i}]: start {r[0]} s is not before its end {r[1]} s")
+        else:
+            out.append((float(r[0]), float(r[1])))
+    if len(out) != len(ranges):
+        return None
+    ordered = sorted(out)
+    for a, b in itertools.pairwise(ordered):
+        if b[0] < a[1]:
+            problems.append(f"runs.ranges: [{a[0]:g}, {a[1]:g}] and [{b[0]:g}, {b[1]:g}] overlap (a sample belongs "
+                            "to one run)")
+    return RunsByTime(tuple(out))
