@@ -687,15 +687,22 @@ def online(
                                          help="Then score each model on the Oracle's trials and on its own "
                                               "against the ground truth (replay.csv; needs oracle in "
                                               "--methods).")] = False,
+    train_trials: Annotated[Optional[Path], typer.Option("--train-trials", help="An earlier experiment's folder: "
+                                                         "its recorded trials join the training runs (a separate "
+                                                         "experiment; default folder results/<dataset>/"
+                                                         "online-with-trials).")] = None,
+    seed: Annotated[Optional[int], typer.Option(help="Trial k of task t has seed SEED + 1000 index(t) + k "
+                                                     "(default 700000).")] = None,
     root: Annotated[Path, _ROOT] = Path("labels"),
     executor: Annotated[str, _EXECUTOR] = "local",
     ray_address: Annotated[Optional[str], _RAY_ADDRESS] = None,
 ) -> None:
     """Closed loop: each estimator drives the insertion state machine in simulation; success table, failure
     breakdown, plots, and every trial as an MCAP run with its belief and decisions; with --replay, each model's
-    accuracy on trials the Oracle drove against its accuracy on its own (the closed loop's shift)."""
+    accuracy on trials the Oracle drove against its accuracy on its own (the closed loop's shift); with
+    --train-trials, models trained with an earlier experiment's trials too."""
     from nistbench.bench.evaluate import results_root
-    from nistbench.online.experiment import OnlineConfig, run_online
+    from nistbench.online.experiment import TRIAL_SEED, OnlineConfig, run_online
 
     _check_publish(out_dir, publish)
     names = [m.strip() for m in methods.split(",") if m.strip()]
@@ -705,8 +712,11 @@ def online(
                           trials=trials or (2 if quick else 20), methods=tuple(names), labels=labels,
                           labels_root=str(root), backbone=backbone, quick=quick,
                           time_limit_s=30.0 if quick and time_limit == 60.0 else time_limit, params=params,
-                          confirm_frames=confirm_frames, max_resets=max_resets, drop_trigger=drop_trigger)
-    path = out_dir or results_root(dataset.resolve().name, publish=publish) / ("online-quick" if quick else "online")
+                          confirm_frames=confirm_frames, max_resets=max_resets, drop_trigger=drop_trigger,
+                          train_trials=str(train_trials) if train_trials is not None else None,
+                          seed=TRIAL_SEED if seed is None else seed)
+    name = ("online-quick" if quick else "online") + ("-with-trials" if train_trials is not None else "")
+    path = out_dir or results_root(dataset.resolve().name, publish=publish) / name
     from nistbench.lock import folder_lock
 
     if replay and "Oracle" not in config.methods:

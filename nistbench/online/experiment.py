@@ -19,6 +19,12 @@ Everything is written under ``OUT``:
   rerun skips finished trials;
 * the tables and plots of ``nistbench.online.report``.
 
+**Closed-loop trials as training data** (``train_trials``, a separate experiment): the trials an earlier
+experiment recorded (its ``OUT/runs``, labelled by their ground truth) join the training runs, those of the task
+being fine-tuned its fine-tuning runs and the others the pre-training runs; validation runs stay the dataset's.
+Their seeds must differ from this experiment's trial seeds (``seed``), so no trial is trained on its own
+displaced hole, friction and noise.
+
 Models and trials are keyed by what they depend on (dataset content, labels, settings, the source of the
 estimators, the simulator and this package); a changed input redoes what it touches.
 """
@@ -69,6 +75,7 @@ class OnlineConfig:
     val_fraction: float = 0.25
     quick: bool = False  # trials at the test scale of the dataset's settings (64 px images, a 10 s search)
     params: dict = field(default_factory=dict)  # method name -> constructor parameters (tests: epochs)
+    train_trials: str | None = None  # an earlier experiment's folder: its recorded trials join the training runs
 
     def __post_init__(self) -> None:
         from nistbench.estimation.base import resolve_method
@@ -120,6 +127,13 @@ def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str
     runs = table["run_id"].astype(str)
     pick = {name: table[runs.isin(ids)] for name, ids in
             (("pre_train", pre_train), ("pre_val", pre_val), ("ft_train", ft_train), ("ft_val", ft_val))}
+    added = {"pre_train": [], "ft_train": []}
+    if config.train_trials is not None:
+        trials = _trials_table(config)
+        own_trial = trials["task"].astype(str) == task
+        for name, part in (("pre_train", trials[~own_trial]), ("ft_train", trials[own_trial])):
+            added[name] = sorted(part["run_id"].astype(str).unique())
+            pick[name] = pd.concat([pick[name], part], ignore_index=True)
     est = create(method, random_state=config.seed, backbone=config.backbone, **config.params.get(method, {}))
     t0 = time.perf_counter()
     with torch_threads(1):
@@ -138,7 +152,9 @@ def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str
     tuned.save(path)
     info = {"task": task, "method": method, "key": key, "pretrain_runs": pre_train, "pretrain_val_runs": pre_val,
             "finetune_runs": ft_train, "finetune_val_runs": ft_val, "fit_s": t1 - t0, "finetune_s": t2 - t1,
-            "val_mean_f1_pretrained": score(est), "val_mean_f1_finetuned": score(tuned)}
+            "val_mean_f1_pretrained": score(est), "val_mean_f1_finetuned": score(tuned),
+            **({"pretrain_trials": added["pre_train"], "finetune_trials": added["ft_train"]}
+               if config.train_trials is not None else {})}
     write_atomic(Path(path).with_suffix(".json"), json.dumps(info, indent=2))
     return info
 
@@ -158,6 +174,26 @@ def _training_table(config: OnlineConfig, ds) -> pd.DataFrame:
     key = store.key(config.dataset, config.labels, config.labels_root, config.backbone, config.views,
                     list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
     return TABLES(key, build)
+
+
+def _trials_table(config: OnlineConfig) -> pd.DataFrame:
+    """The recorded trials of ``config.train_trials`` as training frames: the frames table, ``label`` the ground
+    truth at each frame, the task of each run, image embeddings as the dataset's."""
+    from nistbench.dataset import Dataset, frames
+    from nistbench.estimation.embeddings import with_embeddings
+
+    ds = Dataset.open(Path(config.train_trials))
+
+    def build() -> pd.DataFrame:
+        table = frames(ds)
+        table["label"] = table["truth_state"]
+        return with_embeddings(table, ds, backbone=config.backbone, views=config.views)
+
+    key = store.key(config.backbone, config.views, list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
+    return TRIAL_TABLES(key, build)
+
+
+TRIAL_TABLES = store.Memo(1)  # the training trials' table (train_trials), beside the dataset's
 
 
 # --- trials -----------------------------------------------------------------------------------------------------

@@ -116,8 +116,57 @@ def plan(config: OnlineConfig, out: str | Path) -> Plan:
             raise OnlineError(f"{ds.name} has {n} run(s) of {t} and {len(set(tasks) - {t})} other task(s); "
                               f"training needs other tasks' runs and fine-tuning at least 2 of {t}'s")
     runs = dict(zip(ds.manifest["run_id"], ds.manifest["content_key"]))
+    trials = training_trials(config, out) if config.train_trials is not None and config.learned else {}
+    runs.update({f"trial {run_id}": key for run_id, key in trials.items()})
     labels = labels_digest(config, ds.name) if config.learned else None
-    return plan_units(config, out, sim=definition.sim.to_dict(), runs=runs, labels=labels)
+    p = plan_units(config, out, sim=definition.sim.to_dict(), runs=runs, labels=labels)
+    if trials:
+        _check_trial_seeds(config, p)
+    return p
+
+
+def training_trials(config: OnlineConfig, out: str | Path) -> dict[str, str]:
+    """The recorded trials of ``config.train_trials`` (run id -> content key), after checking it is another
+    experiment's results folder with recorded trials."""
+    import json
+
+    from nistbench.dataset import Dataset
+    from nistbench.online.experiment import OnlineError
+
+    folder = Path(config.train_trials)
+    if folder.resolve() == Path(out).resolve():
+        raise OnlineError(f"--train-trials {folder} is this experiment's own folder: give an earlier experiment's")
+    try:
+        fmt = json.loads((folder / "config.json").read_text()).get("format")
+    except (OSError, ValueError, AttributeError):
+        fmt = None
+    if fmt != FORMAT:
+        raise OnlineError(f"--train-trials {folder} is not the folder of a `nistbench online` experiment (no "
+                          f"config.json of format {FORMAT})")
+    try:
+        ds = Dataset.open(folder)
+    except NistbenchError as exc:
+        raise OnlineError(f"--train-trials {folder}: no recorded trials to train on ({exc.message})") from None
+    return dict(zip(ds.manifest["run_id"].astype(str), ds.manifest["content_key"].astype(str)))
+
+
+def _check_trial_seeds(config: OnlineConfig, p: Plan) -> None:
+    """No training trial may share its seed with one of this experiment's trials."""
+    import json
+
+    from nistbench.online.experiment import OnlineError
+
+    seeds = set()
+    for path in sorted((Path(config.train_trials) / "trials").glob("*.json")):
+        try:
+            seeds.add(int(json.loads(path.read_text())["seed"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            raise OnlineError(f"--train-trials: {path} is not a trial's result file") from None
+    shared = sorted(seeds & {t["seed"] for t in p.trials})
+    if shared:
+        raise OnlineError(f"the training trials in {config.train_trials} share {len(shared)} seed(s) with this "
+                          f"experiment's trials ({', '.join(map(str, shared[:3]))}{' ...' if len(shared) > 3 else ''}"
+                          f"): a trial would be trained on its own hole and noise; give one of them another --seed")
 
 
 def labels_digest(config: OnlineConfig, dataset_name: str) -> str:
