@@ -5,6 +5,7 @@ their seeds."""
 from __future__ import annotations
 
 import json
+
 import pytest
 
 from nistbench.online.experiment import TRIAL_SEED, OnlineConfig, OnlineError, run_online
