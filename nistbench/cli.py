@@ -691,8 +691,9 @@ def online(
                                                          "its recorded trials join the training runs (a separate "
                                                          "experiment; default folder results/<dataset>/"
                                                          "online-with-trials).")] = None,
-    seed: Annotated[Optional[int], typer.Option(help="Trial k of task t has seed SEED + 1000 index(t) + k "
-                                                     "(default 700000).")] = None,
+    seed: Annotated[Optional[int], typer.Option(min=0, help="Trial k of task t has seed SEED + 1000 index(t) + k "
+                                                            "(default 700000); it also seeds the models' "
+                                                            "training split.")] = None,
     root: Annotated[Path, _ROOT] = Path("labels"),
     executor: Annotated[str, _EXECUTOR] = "local",
     ray_address: Annotated[Optional[str], _RAY_ADDRESS] = None,

@@ -73,7 +73,7 @@ def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[s
     for task in config.tasks:
         for method in config.learned:
             key = store.key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views,
-                            config.val_fraction, config.params.get(method, {}), task, method)
+                            config.val_fraction, config.params.get(method, {}), task, method, config.seed)
             models.append({"task": task, "method": method, "key": key,
                            "path": str(out / "models" / task / f"{method}{MODEL_SUFFIX}")})
     model_key = {(m["task"], m["method"]): m for m in models}
@@ -116,18 +116,28 @@ def plan(config: OnlineConfig, out: str | Path) -> Plan:
             raise OnlineError(f"{ds.name} has {n} run(s) of {t} and {len(set(tasks) - {t})} other task(s); "
                               f"training needs other tasks' runs and fine-tuning at least 2 of {t}'s")
     runs = dict(zip(ds.manifest["run_id"], ds.manifest["content_key"]))
-    trials = training_trials(config, out) if config.train_trials is not None and config.learned else {}
-    runs.update({f"trial {run_id}": key for run_id, key in trials.items()})
+    if config.train_trials is not None and not config.learned:
+        raise OnlineError("--train-trials adds training runs: give a learned method in --methods")
+    sim = definition.sim.to_dict()
+    trials = training_trials(config, out, sim) if config.train_trials is not None else None
+    if trials is not None:
+        runs.update({f"trial {run_id}": key for run_id, key in zip(trials["run_id"], trials["content_key"])})
     labels = labels_digest(config, ds.name) if config.learned else None
-    p = plan_units(config, out, sim=definition.sim.to_dict(), runs=runs, labels=labels)
-    if trials:
-        _check_trial_seeds(config, p)
+    p = plan_units(config, out, sim=sim, runs=runs, labels=labels)
+    mine = {t["seed"] for t in p.trials}
+    _refuse_shared_seeds(mine, ds.manifest, f"the training dataset {config.dataset}'s runs", "this experiment's",
+                         "give this experiment another --seed")
+    if trials is not None:
+        again = "collect the training trials with another --seed"
+        _refuse_shared_seeds(mine, trials, f"the training trials in {config.train_trials}", "this experiment's", again)
+        _refuse_shared_seeds({int(v) for v in trials["seed"].dropna()}, ds.manifest,
+                             f"the training dataset {config.dataset}'s runs", "the training trials'", again)
     return p
 
 
-def training_trials(config: OnlineConfig, out: str | Path) -> dict[str, str]:
-    """The recorded trials of ``config.train_trials`` (run id -> content key), after checking it is another
-    experiment's results folder with recorded trials."""
+def training_trials(config: OnlineConfig, out: str | Path, sim: dict):
+    """The manifest of the recorded trials in ``config.train_trials`` (run id, task, seed, content key), after
+    checking it is another experiment's results folder, with recorded trials, simulated with ``sim``."""
     import json
 
     from nistbench.dataset import Dataset
@@ -137,36 +147,33 @@ def training_trials(config: OnlineConfig, out: str | Path) -> dict[str, str]:
     if folder.resolve() == Path(out).resolve():
         raise OnlineError(f"--train-trials {folder} is this experiment's own folder: give an earlier experiment's")
     try:
-        fmt = json.loads((folder / "config.json").read_text()).get("format")
-    except (OSError, ValueError, AttributeError):
-        fmt = None
-    if fmt != FORMAT:
+        earlier = json.loads((folder / "config.json").read_text())
+    except (OSError, ValueError):
+        earlier = None
+    if not isinstance(earlier, dict) or earlier.get("format") != FORMAT:
         raise OnlineError(f"--train-trials {folder} is not the folder of a `nistbench online` experiment (no "
                           f"config.json of format {FORMAT})")
+    if earlier.get("sim") != json.loads(json.dumps(sim, default=str)):  # as config.json has it
+        raise OnlineError(f"--train-trials {folder}: its trials were simulated with other settings than this "
+                          f"experiment's (its dataset {earlier.get('dataset')}, quick {earlier.get('quick')}); "
+                          f"collect them with the same --dataset and --quick")
     try:
         ds = Dataset.open(folder)
     except NistbenchError as exc:
         raise OnlineError(f"--train-trials {folder}: no recorded trials to train on ({exc.message})") from None
-    return dict(zip(ds.manifest["run_id"].astype(str), ds.manifest["content_key"].astype(str)))
+    return ds.manifest
 
 
-def _check_trial_seeds(config: OnlineConfig, p: Plan) -> None:
-    """No training trial may share its seed with one of this experiment's trials."""
-    import json
-
+def _refuse_shared_seeds(seeds: set[int], runs, what: str, whose: str, advice: str) -> None:
+    """No run of ``runs`` (a manifest) may have a seed of ``seeds``: it would be the same hole, friction and
+    noise as a trial (``whose`` trials), one in training and one scored."""
     from nistbench.online.experiment import OnlineError
 
-    seeds = set()
-    for path in sorted((Path(config.train_trials) / "trials").glob("*.json")):
-        try:
-            seeds.add(int(json.loads(path.read_text())["seed"]))
-        except (OSError, ValueError, KeyError, TypeError):
-            raise OnlineError(f"--train-trials: {path} is not a trial's result file") from None
-    shared = sorted(seeds & {t["seed"] for t in p.trials})
+    shared = sorted(seeds & {int(v) for v in runs["seed"].dropna()})
     if shared:
-        raise OnlineError(f"the training trials in {config.train_trials} share {len(shared)} seed(s) with this "
-                          f"experiment's trials ({', '.join(map(str, shared[:3]))}{' ...' if len(shared) > 3 else ''}"
-                          f"): a trial would be trained on its own hole and noise; give one of them another --seed")
+        raise OnlineError(f"{what} share {len(shared)} seed(s) with {whose} trials ({', '.join(map(str, shared[:3]))}"
+                          f"{' ...' if len(shared) > 3 else ''}): one would be trained on the other's hole and "
+                          f"noise; {advice}")
 
 
 def labels_digest(config: OnlineConfig, dataset_name: str) -> str:
