@@ -71,11 +71,10 @@ def _hold_in_hole(p: Plant, depth: float, seconds: float = 0.6) -> float:
 
 
 @pytest.mark.parametrize("quarter", [0.25, 0.75])
-def test_the_sensor_reads_the_detent(rj45, quarter):
-    """Held with the target at a quarter and three quarters of the band (the detent's peak and its snap), the
-    wrist reads the latch's force along the hole's axis on top of the part's weight (without the latch, the
-    weight alone), and the part stops before the peak: the hold's push there, k (target - peak) <= 2.4 N, is
-    below the detent's 4 N."""
+def test_the_sensor_reads_the_detent_before_its_peak(rj45, quarter):
+    """Held with the target at a quarter and three quarters of the band, coming from above, the wrist reads the
+    latch's force along the hole's axis on top of the part's weight (without the latch, the weight alone), and
+    the part stops before the peak: the hold's push there, k (target - peak) <= 2.4 N, is below the 4 N detent."""
     latch = LatchDraw(force_n=4.0, length_m=0.0016)
     depth = rj45.spec.depth - latch.length_m * (1 - quarter)
     rj45.reset(hole=np.zeros(3), friction=0.4, start=np.array([0.0, 0.0, 0.01]))
@@ -84,17 +83,72 @@ def test_the_sensor_reads_the_detent(rj45, quarter):
     assert rj45.latch_force() == 0.0
     rj45.reset(hole=np.zeros(3), friction=0.4, start=np.array([0.0, 0.0, 0.01]), latch=latch)
     applied = _hold_in_hole(rj45, depth)
-    assert abs(applied) > 0.5  # the detent moves the part by about F / k from the target, still in the band
+    assert applied > 0.5  # resisting, the part about F / k shallower than the target, before the peak
     assert rj45.contact_force() < 1e-6  # centred in the clearance: no wall carries it
     assert rj45.sense().force[2] - weight == pytest.approx(applied, rel=0.02)
-    assert applied > 0
 
 
-def test_no_detent_outside_the_opening(rj45):
+def test_past_its_peak_the_detent_pulls_the_part_in(rj45):
+    """Started at three quarters of the band and held there stiffly, the part is pulled deeper (the snap): the
+    latch's force is negative (into the hole) and the wrist reads it."""
     latch = LatchDraw(force_n=4.0, length_m=0.0016)
-    rj45.reset(hole=np.array([0.01, 0.0, 0.0]), friction=0.4, start=np.array([0.0, 0.0, 0.02]), latch=latch)
-    assert _hold_in_hole(rj45, -0.015, 0.1) == 0.0
+    depth = rj45.spec.depth - latch.length_m / 4
+    stiff = Gains(k_xy=3000.0, k_z=20000.0)
+    start = np.array([0.0, 0.0, -depth])
+
+    def hold() -> float:
+        force = 0.0
+        for _ in range(300):
+            rj45.advance(Command(start, np.zeros(3), np.zeros(3), stiff), 2)
+            force = rj45.latch_force()
+        return force
+
+    rj45.reset(hole=np.zeros(3), friction=0.4, start=start)
+    hold()
+    weight = rj45.sense().force[2]
+    rj45.reset(hole=np.zeros(3), friction=0.4, start=start, latch=latch)
+    applied = hold()
+    assert applied < -1.0 and rj45.contact_force() < 1e-6
+    assert rj45.sense().force[2] - weight == pytest.approx(applied, rel=0.02)
+    assert rj45.geometry().depth > depth  # pulled in beyond the target
+
+
+def test_no_detent_beside_the_mount_at_the_bands_depth(rj45):
+    """The detent acts only in the hole's opening: a part beside the mount, at the band's depth below the mount's
+    top, feels none."""
+    latch = LatchDraw(force_n=4.0, length_m=0.0016)
+    depth = rj45.spec.depth - latch.length_m / 2
+    rj45.reset(hole=np.array([0.03, 0.0, 0.0]), friction=0.4, start=np.array([0.0, 0.0, 0.01]), latch=latch)
+    for _ in range(300):
+        rj45.advance(Command(np.array([0.0, 0.0, -depth]), np.zeros(3), np.zeros(3), HOLD), 2)
+        assert rj45.latch_force() == 0.0
+    g = rj45.geometry()
+    assert not g.in_opening and abs(g.depth - depth) < 5e-4  # at the band's depth, outside the opening
     assert not rj45.data.xfrc_applied.any()
+
+
+def test_a_released_part_takes_the_force_with_it(rj45):
+    latch = LatchDraw(force_n=4.0, length_m=0.0016)
+    rj45.reset(hole=np.zeros(3), friction=0.4, start=np.array([0.0, 0.0, 0.01]), latch=latch)
+    _hold_in_hole(rj45, rj45.spec.depth - latch.length_m * 0.75)
+    assert rj45.data.xfrc_applied[rj45.held].any()
+    rj45.release()
+    assert not rj45.data.xfrc_applied[rj45.held].any()  # nothing left on the emptied held body
+    assert rj45.latch_force() != 0.0 and rj45.data.xfrc_applied[rj45.loose].any()  # the dropped part feels it
+
+
+def test_a_v2_run_that_reaches_the_band_is_moved_by_the_latch():
+    """rj45-007 of nist-sim-v2 (seed 305007) sticks 12.1 mm deep, in the latch's band: without the latch the
+    same seed runs otherwise."""
+    from nistbench.sim.dataset import v2_definition
+    from nistbench.sim.run import setup_for, simulate_run
+
+    config = v2_definition().sim
+    setup = setup_for(305007, config, "rj45")
+    assert setup.latch is not None
+    runs = [simulate_run(None, run_id="rj45-007", task="rj45", seed=305007, config=config, render=False, setup=s)
+            for s in (setup, dataclasses.replace(setup, latch=None))]
+    assert runs[0].states != runs[1].states or runs[0].duration_s != runs[1].duration_s
 
 
 def _geometry(depth: float, force: float = 0.0, on_mount: bool = True, in_opening: bool = False) -> Geometry:
@@ -152,3 +206,12 @@ def test_v1s_truth_dictionary_is_unchanged():
     assert V2.to_dict()["edge"] is True and V2.to_dict()["lift_gap_m"] == 0.001
     sim = dataclasses.replace(SimConfig(), truth=V2)
     assert SimConfig.from_dict(sim.to_dict()) == sim
+
+
+def test_truth_settings_out_of_range_are_refused_by_name():
+    with pytest.raises(SimError, match=r"sim\.truth\.lift_gap_m must be a number within \[0, 0\.01\]"):
+        TruthConfig(lift_gap_m=-0.5)
+    with pytest.raises(SimError, match=r"sim\.truth\.edge must be true or false"):
+        TruthConfig(edge="yes")
+    with pytest.raises(SimError, match=r"unknown setting\(s\) sim\.truth\.hop_gap_m"):
+        SimConfig.from_dict({"truth": {"hop_gap_m": 0.001}})

@@ -221,7 +221,8 @@ class LatchConfig:
 
         tasks = self.tasks if isinstance(self.tasks, (tuple, list)) else None
         if tasks is None or any(t not in TASKS for t in tasks):
-            raise SimError(f"sim.latch.tasks must be a list of tasks ({', '.join(TASKS)}), got {self.tasks!r}")
+            shown = list(self.tasks) if isinstance(self.tasks, (tuple, list)) else self.tasks
+            raise SimError(f"sim.latch.tasks must be a list of tasks ({', '.join(TASKS)}), got {shown!r}")
         object.__setattr__(self, "tasks", tuple(tasks))
         for name, (low, high) in {"force_n": (0.0, 50.0), "length_m": (0.0001, 0.005)}.items():
             value = getattr(self, name)
@@ -336,8 +337,8 @@ class SimConfig:
 
     def to_dict(self) -> dict:
         """Every setting; without the nist-sim-v2 sections (``sensors``, ``scene``, ``grasp``, ``appearance``,
-        ``arm``) that are None, nor the policy's yaw rocking when it is off, so a v1 definition's dictionary (kept in
-        every run's metadata) is what it always was."""
+        ``arm``, ``latch``) that are None, nor the policy's yaw rocking and the truth's edge and lift gap when they
+        are off, so a v1 definition's dictionary (kept in every run's metadata) is what it always was."""
         out = asdict(self)
         out["policy"] = self.policy.to_dict()
         out["truth"] = self.truth.to_dict()
@@ -360,7 +361,7 @@ class SimConfig:
                 r = {k: tuple(v) if isinstance(v, list) else v for k, v in data["randomization"].items()}
                 data["randomization"] = RandomizationConfig(**r)
             if "truth" in data:
-                data["truth"] = TruthConfig(**data["truth"])
+                data["truth"] = _section("truth", TruthConfig, data["truth"])
             if data.get("sensors") is not None:
                 data["sensors"] = SensorsConfig.from_dict(data["sensors"])
             for part, kind in (("scene", SceneConfig), ("grasp", GraspConfig), ("appearance", AppearanceConfig),

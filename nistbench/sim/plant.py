@@ -238,6 +238,7 @@ class Plant:
         d.qvel[v:v + 3] = velocity[3:]
         d.qvel[v + 3:v + 6] = d.xmat[self.held].reshape(3, 3).T @ velocity[:3]  # free joint: local angular
         m.body_mass[self.held], m.body_inertia[self.held] = 0.0, 0.0
+        d.xfrc_applied[self.held] = 0.0  # the latch's force acts on the part, which is the loose body now
         if self.grasp_joint is not None:  # the pads' spring now acts on the fingers' armature alone
             m.jnt_stiffness[self.grasp_joint] = 0.0
         m.geom_contype[self.held_geom] = m.geom_conaffinity[self.held_geom] = 0

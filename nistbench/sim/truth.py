@@ -53,6 +53,18 @@ class TruthConfig:
     edge: bool = False  # nist-sim-v2's rules at the mount's edge (module docstring); v1: off
     lift_gap_m: float = 0.0  # nist-sim-v2: a part on the surface leaves it above this gap; v1: 0 (surface_gap_m)
 
+    def __post_init__(self) -> None:
+        from nistbench.errors import SimError
+
+        for name in ("fall_depth_m", "aligned_depth_m", "inserted_extra_m", "full_margin_m", "contact_force_n",
+                     "surface_gap_m", "dropping_speed_mps", "lift_gap_m"):
+            value, high = getattr(self, name), (10.0 if name == "contact_force_n" else 0.01 if name.endswith("_m")
+                                                 else 0.1)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= high:
+                raise SimError(f"sim.truth.{name} must be a number within [0, {high:g}], got {value!r}")
+        if not isinstance(self.edge, bool):
+            raise SimError(f"sim.truth.edge must be true or false, got {self.edge!r}")
+
     def to_dict(self) -> dict:
         """Every setting; without ``edge`` and ``lift_gap_m`` when they are off, so a v1 dictionary is what it
         always was."""
