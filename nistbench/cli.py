@@ -1005,7 +1005,12 @@ def labels_review(
         items, kind, source = rv.by_model(ds, model, progress=True), "uncertainty", str(model)
     else:
         names = [n.strip() for n in annotators.split(",") if n.strip()]
-        items = rv.by_disagreement(ds, [_labelset(root, dataset, n) for n in names], progress=True)
+        sets = [_labelset(root, dataset, n) for n in names]
+        mine = _labelset(root, dataset, annotator).folder.resolve()
+        if any(s.folder.resolve() == mine for s in sets):
+            raise typer.BadParameter(f"{annotator} is one of the sets under review: write the review to another "
+                                     f"label set", param_hint="--annotator")
+        items = rv.by_disagreement(ds, sets, progress=True)
         kind, source = "disagreement", ",".join(names)
     items = items[:top] if top else items
     table = Table("#", "run", kind, "flagged frames", "first", title=f"review queue: {len(items)} run(s) by {kind}")
@@ -1017,6 +1022,9 @@ def labels_review(
         write_atomic(out_file, rv.to_json(items, kind=kind, source=source))
         out.print(f"wrote {out_file}")
     if list_only:
+        return
+    if not items:
+        out.print("the review queue is empty: nothing to open")
         return
     _on_interrupt("every change was already saved")
     label(dataset, annotator=annotator, root=root, prelabel=str(model) if model is not None else None,

@@ -110,7 +110,9 @@ def test_labels_review_list_and_json(two_sets, tmp_path):
     for args, message in ((["--list"], "give one of --model"),
                           (["--annotators", str(truth.folder), "--list"], "two or more label sets"),
                           (["--model", str(tmp_path / "none.nbm"), "--list"], "no saved estimator"),
-                          (["--annotators", f"{truth.folder},{tmp_path / 'nobody'}", "--list"], "no label set here")):
+                          (["--annotators", f"{truth.folder},{tmp_path / 'nobody'}", "--list"], "no label set here"),
+                          (["--annotators", f"{truth.folder},{other.folder}", "--annotator", str(other.folder)],
+                           "one of the sets under review")):
         result = runner.invoke(app, ["labels", "review", str(ds.root), *args])
         assert result.exit_code == 2 and message in result.output, result.output
         assert "Traceback" not in result.output

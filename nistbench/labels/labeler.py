@@ -166,8 +166,11 @@ class Labeler:
         flagged = queued.frames[queued.frames < self.session.n_frames] if queued is not None else np.zeros(0)
         self._goto(int(flagged[0]) if len(flagged) else 0)
         seconds = time.perf_counter() - t0
-        review = f"; review score {queued.score:.3f}, {len(flagged)} flagged frame(s) from {self.frame}, c for " \
-                 f"the next" if queued is not None else ""
+        review = ""
+        if queued is not None:
+            review = f"; review score {queued.score:.3f}, " + (
+                f"{len(flagged)} flagged frame(s) from {self.frame}, c for the next" if len(flagged)
+                else "no flagged frame")
         self.say(f"{run_id} ({self.index + 1}/{len(self.run_ids)}): {self.session.n_frames} frames, "
                  f"{len(self.session.boundaries()) + 1} segment(s); labels in {self.session.path}{review}; "
                  f"? for help")
