@@ -20,7 +20,8 @@ def _cell(r, metric: str) -> str:
 
 def main_table(results: Path) -> str:
     kfold = pd.read_csv(results / "kfold" / "summary.csv").set_index("method")
-    loto = pd.read_csv(results / "loto" / "summary.csv").set_index("method")
+    loto_csv = results / "loto" / "summary.csv"
+    loto = pd.read_csv(loto_csv).set_index("method") if loto_csv.exists() else pd.DataFrame()
     lines = ["| method | kfold accuracy | kfold mean F1 | loto accuracy | loto mean F1 | loto pooled accuracy [95%] "
              "| paper kfold acc / F1 | paper loto acc |", "|---|---:|---:|---:|---:|---|---|---|"]
     for m in kfold.index:
@@ -77,6 +78,8 @@ def loto_tasks(results: Path) -> str:
 def predicates(results: Path) -> str:
     out = []
     for p in ("kfold", "loto"):
+        if not (results / p / "predicates.csv").exists():
+            continue
         df = pd.read_csv(results / p / "predicates.csv")
         df = df[df.method == "Pred"].groupby("predicate", sort=False)[["tp", "fp", "fn", "tn"]].sum()
         n = df.sum(axis=1)
@@ -109,7 +112,11 @@ def main() -> None:
     for title, fn in (("main", main_table), ("seeds, calibration", seeds_table), ("paired", paired_table),
                       ("loto per task", loto_tasks), ("predicates (Pred)", predicates),
                       ("efficiency kfold (accuracy / mean F1)", efficiency)):
-        print(f"## {title}\n\n{fn(args.results)}\n")
+        try:
+            text = fn(args.results)
+        except FileNotFoundError as exc:  # a protocol not published for this dataset
+            text = f"(not published: {Path(exc.filename).relative_to(args.results)})"
+        print(f"## {title}\n\n{text}\n")
 
 
 if __name__ == "__main__":
