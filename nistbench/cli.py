@@ -458,8 +458,8 @@ def import_(
     overwrite: Annotated[bool, typer.Option("--overwrite", show_default=False,
                                             help="Import again runs that exist.")] = False,
 ) -> None:
-    """Import ROS bags as runs of a dataset, one run per bag or the runs the map cuts from it, reading the topics
-    a map names and copying the others (`--suggest-map` prints a map to start from)."""
+    """Import ROS bags as runs of a dataset (one run per bag, or the runs its map cuts from it): the topics the map
+    names are read, the others copied. `--suggest-map` prints a map to start from."""
     from nistbench.sources.bag import import_bags, suggest_map
     from nistbench.sources.bagmap import BagMap, MapError
 
