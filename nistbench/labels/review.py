@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from nistbench.labels.labeler import UNCERTAIN
-from nistbench.labels.labelset import LabelError, LabelSet, frame_times
+from nistbench.labels.labelset import LabelError, LabelSet
 from nistbench.progress import track
 
 
@@ -109,9 +109,14 @@ def by_disagreement(dataset, labelsets: Sequence[LabelSet], *, progress: bool = 
         runs &= set(s.run_ids())
     if not runs:
         raise LabelError(f"no run of {dataset.root} is labelled by all of {', '.join(names)}")
+    from nistbench.dataset import frames
+
+    table = frames(dataset)  # the cached frames table: every run's camera frame times, read once
+    times = {run_id: g.sort_values("frame")["t_ns"].to_numpy(np.int64)
+             for run_id, g in table.groupby("run_id", observed=True)}
     items = []
     for run_id in track(sorted(runs), "comparing labels", enabled=progress):
-        t = frame_times(dataset, run_id)
+        t = times[str(run_id)]
         labels = np.array([s.read(run_id).states_at(t) for s in sets], dtype=object)
         d = disagreement(labels)
         flagged = np.flatnonzero(d > 0)
