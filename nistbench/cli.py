@@ -493,8 +493,9 @@ def splits(
     overwrite: Annotated[bool, typer.Option("--overwrite", show_default=False,
                                             help="Replace existing split files.")] = False,
 ) -> None:
-    """Write the kfold, leave-one-task-out and family splits of a dataset's runs (runs are the unit); family
-    only for a dataset with tasks of both groups (pegs and connectors), by the families its runs record."""
+    """Write the kfold, leave-one-task-out and family splits of a dataset's runs (runs are the unit); loto only
+    for a dataset of two tasks or more, family only for one with tasks of both groups (pegs and connectors), by
+    the families its runs record."""
     from nistbench.bench import splits as sp
     from nistbench.dataset import Dataset
     from nistbench.errors import DatasetError
@@ -507,11 +508,13 @@ def splits(
                              f"--overwrite to replace it")
     m = ds.manifest
     ids, tasks = m["run_id"].tolist(), m["task"].tolist()
-    made = {p: sp.make(p, ids, tasks, seed=seed) for p in sp.PROTOCOLS if p != "family"}
-    try:  # a dataset of one group (or of tasks without a known family) has no family split, and needs none
-        made["family"] = sp.make("family", ids, tasks, seed=seed, families=sp.task_families(ds))
-    except DatasetError as exc:
-        out.print(f"no family split: {exc.message}")
+    made = {"kfold": sp.make("kfold", ids, tasks, seed=seed)}  # every dataset needs it: too few runs stop here
+    for protocol in ("loto", "family"):  # one task has no loto, one group no family split: said, not needed
+        try:
+            families = sp.task_families(ds) if protocol == "family" else None
+            made[protocol] = sp.make(protocol, ids, tasks, seed=seed, families=families)
+        except DatasetError as exc:
+            out.print(f"no {protocol} split: {exc.message}")
     for protocol, folds in made.items():  # all are built before any is written
         path = sp.write(target / f"{protocol}.json", ds.name, protocol, folds, seed=seed)
         out.print(f"wrote {path} ({len(folds)} folds)")

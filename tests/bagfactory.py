@@ -219,3 +219,61 @@ def write_bag(path: Path, kind: str, spec: BagSpec = BagSpec(), *, seed: int = 0
         for t, topic, msg in messages:
             writer.write(conns[topic], t, serialize(msg, msg.__msgtype__))
     return path
+
+
+# --- what rosbags decodes, and an independent TF computation: quaternions by hand ----------------------------
+
+
+def rosbags_messages(bag: Path) -> dict[str, list]:
+    """What rosbags decodes from the bag: topic -> [(log time, message)]."""
+    from rosbags.highlevel import AnyReader
+
+    out: dict[str, list] = {}
+    with AnyReader([bag]) as reader:
+        for conn, t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
+    return out
+
+
+def stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+
+
+def qmul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def qrot(q, v):
+    return qmul(qmul(q, [*v, 0.0]), [-q[0], -q[1], -q[2], q[3]])[:3]
+
+
+def slerp(q0, q1, u):
+    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+    dot = float(q0 @ q1)
+    if dot < 0:
+        q1, dot = -q1, -dot
+    theta = np.arccos(min(dot, 1.0))
+    if theta < 1e-12:
+        return q0
+    return (np.sin((1 - u) * theta) * q0 + np.sin(u * theta) * q1) / np.sin(theta)
+
+
+def tool_in_world(tf: list, t_ns: int):
+    """world -> tool0 at t_ns from the decoded /tf messages (base_link -> tool0) and the static world -> base_link."""
+    times = [stamp_ns(m.transforms[0]) for _, m in tf]
+    k = int(np.searchsorted(times, t_ns, side="right")) - 1
+    k = min(k, len(times) - 2)
+    u = (t_ns - times[k]) / (times[k + 1] - times[k])
+    a, b = tf[k][1].transforms[0].transform, tf[k + 1][1].transforms[0].transform
+    pa = np.array([a.translation.x, a.translation.y, a.translation.z])
+    pb = np.array([b.translation.x, b.translation.y, b.translation.z])
+    p_bt = pa + u * (pb - pa)
+    q_bt = slerp([a.rotation.x, a.rotation.y, a.rotation.z, a.rotation.w],
+                  [b.rotation.x, b.rotation.y, b.rotation.z, b.rotation.w], u)
+    _, p_wb, q_wb = STATIC["base_link"]
+    return np.asarray(p_wb) + qrot(q_wb, p_bt), qmul(q_wb, q_bt)

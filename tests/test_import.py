@@ -18,7 +18,19 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-from bagfactory import GRIPPER, PRIMITIVES, STATIC, T0_NS, BagSpec, write_bag
+from bagfactory import (
+    GRIPPER,
+    PRIMITIVES,
+    STATIC,
+    T0_NS,
+    BagSpec,
+    qmul,
+    qrot,
+    rosbags_messages,
+    stamp_ns,
+    tool_in_world,
+    write_bag,
+)
 from typer.testing import CliRunner
 
 from nistbench.cli import app
@@ -65,69 +77,13 @@ def work(tmp_path_factory):
     return root, bags
 
 
-def _source(bag: Path):
-    """What rosbags decodes from the bag: topic -> [(log time, message)]."""
-    from rosbags.highlevel import AnyReader
-
-    out: dict[str, list] = {}
-    with AnyReader([bag]) as reader:
-        for conn, t, raw in reader.messages():
-            out.setdefault(conn.topic, []).append((t, reader.deserialize(raw, conn.msgtype)))
-    return out
-
-
-def _stamp(msg) -> int:
-    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-
-
-# --- an independent TF computation: quaternions by hand ------------------------------------------------------
-
-
-def _qmul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
-
-
-def _qrot(q, v):
-    return _qmul(_qmul(q, [*v, 0.0]), [-q[0], -q[1], -q[2], q[3]])[:3]
-
-
-def _slerp(q0, q1, u):
-    q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
-    dot = float(q0 @ q1)
-    if dot < 0:
-        q1, dot = -q1, -dot
-    theta = np.arccos(min(dot, 1.0))
-    if theta < 1e-12:
-        return q0
-    return (np.sin((1 - u) * theta) * q0 + np.sin(u * theta) * q1) / np.sin(theta)
-
-
-def _tool_in_world(tf: list, t_ns: int):
-    """world -> tool0 at t_ns from the decoded /tf messages (base_link -> tool0) and the static world -> base_link."""
-    times = [_stamp(m.transforms[0]) for _, m in tf]
-    k = int(np.searchsorted(times, t_ns, side="right")) - 1
-    k = min(k, len(times) - 2)
-    u = (t_ns - times[k]) / (times[k + 1] - times[k])
-    a, b = tf[k][1].transforms[0].transform, tf[k + 1][1].transforms[0].transform
-    pa = np.array([a.translation.x, a.translation.y, a.translation.z])
-    pb = np.array([b.translation.x, b.translation.y, b.translation.z])
-    p_bt = pa + u * (pb - pa)
-    q_bt = _slerp([a.rotation.x, a.rotation.y, a.rotation.z, a.rotation.w],
-                  [b.rotation.x, b.rotation.y, b.rotation.z, b.rotation.w], u)
-    _, p_wb, q_wb = STATIC["base_link"]
-    return np.asarray(p_wb) + _qrot(q_wb, p_bt), _qmul(q_wb, q_bt)
-
-
 # --- every value as rosbags decodes it -------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_imported_values_equal_the_source(work, kind):
     root, bags = work
-    src = _source(bags[kind])
+    src = rosbags_messages(bags[kind])
     run = read_run(root / "ds" / "runs" / f"b-{kind}.mcap")
     assert run.info.source == ("robot" if kind == "ros1" else "ros2bag")
     assert run.info.task == "round-12mm"
@@ -135,14 +91,14 @@ def test_imported_values_equal_the_source(work, kind):
     # wrench: stamps, frame ids and all six values, exactly
     wrench = src["/ft_sensor/wrench"]
     w = run.wrench
-    assert w["t_ns"].tolist() == [_stamp(m) for _, m in wrench] == w["stamp_ns"].tolist()
+    assert w["t_ns"].tolist() == [stamp_ns(m) for _, m in wrench] == w["stamp_ns"].tolist()
     assert set(w["frame_id"]) == {"ft_sensor"}
     expected = np.array([[m.wrench.force.x, m.wrench.force.y, m.wrench.force.z, m.wrench.torque.x,
                           m.wrench.torque.y, m.wrench.torque.z] for _, m in wrench])
     np.testing.assert_array_equal(w[["fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm"]].to_numpy(), expected)
     # images: the JPEG bytes as they are, at their stamps
     images = src["/camera/image/compressed"]
-    assert run.images["t_ns"].tolist() == [_stamp(m) for _, m in images]
+    assert run.images["t_ns"].tolist() == [stamp_ns(m) for _, m in images]
     assert [bytes(d) for d in run.images["data"]] == [m.data.tobytes() for _, m in images]
     assert set(run.images["frame_id"]) == {"camera_optical"}
     # camera_info: every field of the first message
@@ -161,11 +117,11 @@ def test_imported_values_equal_the_source(work, kind):
     assert list(run.primitive["name"]) == list(PRIMITIVES)
     # joint states: an extra channel whose messages rosbags decodes to the source's values
     assert run.extra_topics == {"/joint_states": "sensor_msgs/msg/JointState"}
-    out = _source(run.path)["/joint_states"]
+    out = rosbags_messages(run.path)["/joint_states"]
     joints = src["/joint_states"]
-    assert [t for t, _ in out] == [_stamp(m) for _, m in joints]
+    assert [t for t, _ in out] == [stamp_ns(m) for _, m in joints]
     for (_, a), (_, b) in zip(out, joints):
-        assert a.name == b.name and _stamp(a) == _stamp(b)
+        assert a.name == b.name and stamp_ns(a) == stamp_ns(b)
         np.testing.assert_array_equal(a.position, b.position)
         np.testing.assert_array_equal(a.velocity, b.velocity)
     config = json.loads(run.attachments["source_config.json"])
@@ -175,13 +131,13 @@ def test_imported_values_equal_the_source(work, kind):
 @pytest.mark.parametrize("kind", KINDS)
 def test_pose_through_tf_matches_an_independent_computation(work, kind):
     root, bags = work
-    src = _source(bags[kind])
+    src = rosbags_messages(bags[kind])
     run = read_run(root / "ds" / "runs" / f"b-{kind}.mcap")
     pose = run.pose
-    assert pose["t_ns"].tolist() == [_stamp(m) for _, m in src["/ft_sensor/wrench"]]  # at the wrench's times
+    assert pose["t_ns"].tolist() == [stamp_ns(m) for _, m in src["/ft_sensor/wrench"]]  # at the wrench's times
     assert set(pose["frame_id"]) == {"world"}
     for row in pose.itertuples():
-        p, q = _tool_in_world(src["/tf"], row.t_ns)
+        p, q = tool_in_world(src["/tf"], row.t_ns)
         np.testing.assert_allclose([row.x_m, row.y_m, row.z_m], p, atol=1e-12)
         got = np.array([row.qx, row.qy, row.qz, row.qw])
         assert min(np.abs(got - q).max(), np.abs(got + q).max()) < 1e-9
@@ -193,7 +149,7 @@ def test_pose_through_tf_matches_an_independent_computation(work, kind):
     np.testing.assert_allclose(twist[["vx_mps", "vy_mps", "vz_mps"]].to_numpy(), np.diff(xyz, axis=0) / dt[:, None],
                                rtol=1e-9, atol=1e-12)
     for i in range(1, len(quat)):
-        dq = _qmul(quat[i], [-quat[i - 1][0], -quat[i - 1][1], -quat[i - 1][2], quat[i - 1][3]])
+        dq = qmul(quat[i], [-quat[i - 1][0], -quat[i - 1][1], -quat[i - 1][2], quat[i - 1][3]])
         dq = dq if dq[3] >= 0 else -dq
         norm = np.linalg.norm(dq[:3])
         rotvec = dq[:3] / norm * 2 * np.arctan2(norm, dq[3]) if norm > 0 else np.zeros(3)
@@ -266,7 +222,7 @@ def test_raw_images_are_encoded_once(tmp_path, encoding):
     result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
     assert result.exit_code == 0, result.output
     run = read_run(tmp_path / "ds" / "runs" / "raw.mcap")
-    src = _source(bag)
+    src = rosbags_messages(bag)
     assert len(run.images) == len(src["/camera/image_raw"]) == 5
     for i, (_, msg) in enumerate(src["/camera/image_raw"]):
         data = np.asarray(msg.data).reshape(msg.height, msg.width, -1)
@@ -380,9 +336,9 @@ def test_topics_the_map_does_not_read_are_copied_unchanged(tmp_path, kind):
     assert result.exit_code == 0, result.output
     run = read_run(tmp_path / "ds" / "runs" / f"u-{kind}.mcap")
     assert run.extra_topics == {"/joint_states": "sensor_msgs/msg/JointState", **UNKNOWN}
-    src = _source(bag)
+    src = rosbags_messages(bag)
     for topic in UNKNOWN:
-        expected = [(_stamp(m) if hasattr(m, "header") else t, m) for t, m in src[topic]]
+        expected = [(stamp_ns(m) if hasattr(m, "header") else t, m) for t, m in src[topic]]
         out = _decoded(run.path, topic)
         assert len(out) == len(expected) > 0
         assert [t for t, _ in out] == [t for t, _ in expected]
@@ -407,7 +363,7 @@ def test_tf_is_copied_when_the_pose_is_a_topic(tmp_path):
     assert result.exit_code == 0, result.output
     run = read_run(tmp_path / "ds" / "runs" / "p.mcap")
     assert run.extra_topics == {"/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage"}
-    src = _source(bag)
+    src = rosbags_messages(bag)
     for topic in ("/tf", "/tf_static"):
         out = _decoded(run.path, topic)
         assert [t for t, _ in out] == [t for t, _ in src[topic]]  # a TFMessage has no header: the log times
@@ -447,7 +403,7 @@ def test_a_bag_cut_in_two_by_time(work, tmp_path, kind):
     result = _import(bags[kind], "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
     assert result.exit_code == 0, result.output
     assert "imported 2 run(s)" in result.stdout
-    src = _source(bags[kind])
+    src = rosbags_messages(bags[kind])
     assert min(t for messages in src.values() for t, _ in messages) == T0_NS  # the bag's start
     whole = read_run(root / "ds" / "runs" / f"b-{kind}.mcap")
     record = json.loads((tmp_path / "ds" / "import.json").read_text())["runs"]
@@ -456,13 +412,13 @@ def test_a_bag_cut_in_two_by_time(work, tmp_path, kind):
         run_id = f"b-{kind}-{i:03d}"
         lo, hi = T0_NS + round(a * 1e9), T0_NS + round(b * 1e9)
         run = read_run(tmp_path / "ds" / "runs" / f"{run_id}.mcap")
-        wrench = [msg for _, msg in src["/ft_sensor/wrench"] if lo <= _stamp(msg) < hi]
-        assert run.wrench["t_ns"].tolist() == [_stamp(msg) for msg in wrench]
+        wrench = [msg for _, msg in src["/ft_sensor/wrench"] if lo <= stamp_ns(msg) < hi]
+        assert run.wrench["t_ns"].tolist() == [stamp_ns(msg) for msg in wrench]
         np.testing.assert_array_equal(run.wrench[["fx_n", "tz_nm"]].to_numpy(),
                                       [[msg.wrench.force.x, msg.wrench.torque.z] for msg in wrench])
-        images = [msg for _, msg in src["/camera/image/compressed"] if lo <= _stamp(msg) < hi]
+        images = [msg for _, msg in src["/camera/image/compressed"] if lo <= stamp_ns(msg) < hi]
         assert [bytes(d) for d in run.images["data"]] == [msg.data.tobytes() for msg in images]
-        joints = [_stamp(msg) for _, msg in src["/joint_states"] if lo <= _stamp(msg) < hi]
+        joints = [stamp_ns(msg) for _, msg in src["/joint_states"] if lo <= stamp_ns(msg) < hi]
         assert [t for t, _ in read_extra(run, "/joint_states")] == joints
         changes = [(t, n) for t, n in zip(whole.primitive["t_ns"], whole.primitive["name"]) if lo <= t < hi]
         assert list(zip(run.primitive["t_ns"], run.primitive["name"])) == changes
@@ -486,12 +442,12 @@ def test_runs_by_a_marker_topic(tmp_path, on, off):
     m = {**MAP, "runs": {"by": "topic", "topic": "/task/active"}}
     result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
     assert result.exit_code == 0, result.output
-    src = _source(bag)
+    src = rosbags_messages(bag)
     marks = [t for t, _ in src["/task/active"]]  # a String / Bool has no header: its log time
     for run_id, (lo, hi) in (("k-mcap-000", (marks[0], marks[2])), ("k-mcap-001", (marks[4], 2**63))):
         run = read_run(tmp_path / "ds" / "runs" / f"{run_id}.mcap")
-        assert run.wrench["t_ns"].tolist() == [_stamp(msg) for _, msg in src["/ft_sensor/wrench"]
-                                               if lo <= _stamp(msg) < hi]
+        assert run.wrench["t_ns"].tolist() == [stamp_ns(msg) for _, msg in src["/ft_sensor/wrench"]
+                                               if lo <= stamp_ns(msg) < hi]
         assert run.extra_topics == {"/joint_states": "sensor_msgs/msg/JointState"}
     assert sorted(p.name for p in (tmp_path / "ds" / "runs").iterdir()) == ["k-mcap-000.mcap", "k-mcap-001.mcap"]
 
@@ -590,7 +546,7 @@ def test_log_times_tf_times_unstamped_wrench_and_renamed_primitives(tmp_path):
     result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
     assert result.exit_code == 0, result.output
     run = read_run(tmp_path / "ds" / "runs" / "b-mcap.mcap")
-    src = _source(bag)
+    src = rosbags_messages(bag)
     assert run.wrench["t_ns"].tolist() == [t for t, _ in src["/ft_sensor/wrench"]]  # the bag's log times
     assert set(run.wrench["frame_id"]) == {"ati_mini45"}
     np.testing.assert_array_equal(run.wrench["fz_n"].to_numpy(), [w.force.z for _, w in src["/ft_sensor/wrench"]])
@@ -603,8 +559,8 @@ def test_log_times_tf_times_unstamped_wrench_and_renamed_primitives(tmp_path):
         tr = msg.transforms[0].transform
         p_bt = [tr.translation.x, tr.translation.y, tr.translation.z]
         q_bt = [tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w]
-        p = np.asarray(p_wb) + _qrot(q_wb, np.asarray(p_bt) + _qrot(q_bt, p_ts))
-        q = _qmul(_qmul(q_wb, q_bt), q_ts)
+        p = np.asarray(p_wb) + qrot(q_wb, np.asarray(p_bt) + qrot(q_bt, p_ts))
+        q = qmul(qmul(q_wb, q_bt), q_ts)
         np.testing.assert_allclose([row.x_m, row.y_m, row.z_m], p, atol=1e-12)
         got = np.array([row.qx, row.qy, row.qz, row.qw])
         assert min(np.abs(got - q).max(), np.abs(got + q).max()) < 1e-9
@@ -703,7 +659,7 @@ def test_a_bag_damaged_part_way_imports_its_intact_part(tmp_path, kind):
     what was lost, and so do the run's notes and import.json. (A damaged SQLite3 file is refused when it opens.)"""
     spec = BagSpec(duration_s=3.0, raw_images="rgb8", width=160, height=120)  # over rosbags' 1 MiB MCAP chunks
     source = write_bag(tmp_path / _bag_name(kind, "src"), kind, spec)
-    src = _source(source)
+    src = rosbags_messages(source)
     total = sum(len(v) for v in src.values())
     bag = tmp_path / _bag_name(kind)
     if kind == "mcap":
@@ -722,10 +678,10 @@ def test_a_bag_damaged_part_way_imports_its_intact_part(tmp_path, kind):
     assert f"{total - intact} of its {total} messages after that are unreadable" in warning
     run = read_run(tmp_path / "ds" / "runs" / f"b-{kind}.mcap")
     wrench = [m_ for t, m_ in src["/ft_sensor/wrench"] if t < cut_ns]
-    assert run.wrench["t_ns"].tolist() == [_stamp(m_) for m_ in wrench]
+    assert run.wrench["t_ns"].tolist() == [stamp_ns(m_) for m_ in wrench]
     np.testing.assert_array_equal(run.wrench["fx_n"].to_numpy(), [m_.wrench.force.x for m_ in wrench])
-    assert run.images["t_ns"].tolist() == [_stamp(m_) for t, m_ in src["/camera/image_raw"] if t < cut_ns]
-    joints = [_stamp(m_) for t, m_ in src["/joint_states"] if t < cut_ns]
+    assert run.images["t_ns"].tolist() == [stamp_ns(m_) for t, m_ in src["/camera/image_raw"] if t < cut_ns]
+    joints = [stamp_ns(m_) for t, m_ in src["/joint_states"] if t < cut_ns]
     assert [t for t, _ in read_extra(run, "/joint_states")] == joints
     line = warning.split(": ", 2)[2]
     assert line in run.info.notes
