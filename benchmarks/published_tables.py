@@ -12,6 +12,7 @@ from pathlib import Path
 import pandas as pd
 
 PAPER = {"Pred": "0.92 / 0.67 | 0.80", "State": "0.81 | 0.38", "Filter": "0.85 / 0.53 |"}
+PROTOCOLS = ("kfold", "loto", "family")
 
 
 def _cell(r, metric: str) -> str:
@@ -91,10 +92,10 @@ def predicates(results: Path) -> str:
     return "\n".join(lines)
 
 
-def efficiency(results: Path) -> str:
-    path = results / "efficiency" / "kfold.csv"
+def efficiency(results: Path, protocol: str = "kfold") -> str:
+    path = results / "efficiency" / f"{protocol}.csv"
     if not path.exists():
-        return "(no efficiency curve)"
+        return f"(no {protocol} efficiency curve)"
     curve = pd.read_csv(path)
     sizes = list(dict.fromkeys(curve.train_runs.astype(str)))
     lines = ["| method | " + " | ".join(f"{s} run(s)/task" for s in sizes) + " |", "|---|" + "---:|" * len(sizes)]
@@ -105,13 +106,32 @@ def efficiency(results: Path) -> str:
     return "\n".join(lines)
 
 
+def drops(results: Path) -> str:
+    """Each method's accuracy and mean F1 under kfold, loto and family (fold means), and the drop from kfold."""
+    tables = {p: pd.read_csv(results / p / "summary.csv").set_index("method") for p in PROTOCOLS
+              if (results / p / "summary.csv").exists()}
+    shown = [p for p in PROTOCOLS if p in tables]
+    lines = ["| method | " + " | ".join([*shown, *(f"kfold -> {p}" for p in shown[1:])]) + " |",
+             "|---|" + "---:|" * (2 * len(shown) - 1)]
+    for m in tables["kfold"].index:
+        rows = {p: tables[p].loc[m] for p in shown if m in tables[p].index}
+        cells = [f"{rows[p].accuracy_mean:.3f} / {rows[p].mean_f1_mean:.3f}" if p in rows else "" for p in shown]
+        k = rows["kfold"]
+        cells += [f"{rows[p].accuracy_mean - k.accuracy_mean:+.3f} / {rows[p].mean_f1_mean - k.mean_f1_mean:+.3f}"
+                  if p in rows else "" for p in shown[1:]]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", type=Path)
     args = ap.parse_args()
     for title, fn in (("main", main_table), ("seeds, calibration", seeds_table), ("paired", paired_table),
                       ("loto per task", loto_tasks), ("predicates (Pred)", predicates),
-                      ("efficiency kfold (accuracy / mean F1)", efficiency)):
+                      ("efficiency kfold (accuracy / mean F1)", efficiency),
+                      ("efficiency loto (accuracy / mean F1)", lambda r: efficiency(r, "loto")),
+                      ("kfold -> loto -> family (accuracy / mean F1, fold means)", drops)):
         try:
             text = fn(args.results)
         except FileNotFoundError as exc:  # a protocol not published for this dataset

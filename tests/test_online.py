@@ -72,7 +72,7 @@ def test_tables_plots_models_and_resuming(experiment, domain):
         assert usb.at[m, "ci_low"] <= usb.at[m, "success_rate"] <= usb.at[m, "ci_high"]
     failures = pd.read_csv(out / "failures.csv")
     assert failures["count"].sum() == int((~result.trials["success"]).sum())
-    assert len(pd.read_csv(out / "paired.csv")) == len(METHODS) - 1
+    assert len(pd.read_csv(out / "paired.csv")) == len(METHODS) * (len(METHODS) - 1) // 2  # every pair
     decisions = pd.read_csv(out / "decisions.csv")
     assert len(decisions) == result.trials["switches"].sum()
     assert set(decisions["truth"]) <= set(domain.state_names)
@@ -194,3 +194,31 @@ def test_replaying_a_recorded_trial_reproduces_its_beliefs(experiment):
         n = len(recorded) if resets.empty else int(np.searchsorted(run.belief["t_ns"], resets.iloc[0]))
         assert n > 20
         np.testing.assert_allclose(replay[:n], recorded[:n], atol=1e-5, err_msg=r.run_id)  # float32 cache
+
+
+def test_paired_table_of_every_method_pair_against_a_count_by_hand():
+    """The paired table on trials whose outcomes are set by hand: the discordant counts per pair, and the sign
+    test's p-value against the binomial sum written out (two-sided: twice the smaller tail, at most 1)."""
+    from math import comb
+
+    from nistbench.online.report import paired
+
+    outcomes = {"Pred": [1, 1, 1, 1, 1, 1, 1, 0, 1, 1, 0, 0], "Manual": [0, 0, 0, 0, 0, 1, 1, 0, 0, 1, 1, 0],
+                "Oracle": [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0]}
+    rows = [{"task": ("usb", "dsub")[k % 2], "seed": 700000 + k, "method": m, "success": bool(v)}
+            for m, values in outcomes.items() for k, v in enumerate(values)]
+    trials = pd.DataFrame(rows).sample(frac=1.0, random_state=0)  # order does not matter: pairs are by seed
+    table = paired(trials, ["Pred", "Manual", "Oracle"]).set_index(["method", "versus"])
+    assert list(table.index) == [("Pred", "Manual"), ("Pred", "Oracle"), ("Manual", "Oracle")]
+
+    def sign_p(k: int, n: int) -> float:
+        tail = sum(comb(n, i) for i in range(min(k, n - k) + 1)) / 2 ** n
+        return min(1.0, 2 * tail)
+
+    for (a, b), r in table.iterrows():
+        x, y = np.array(outcomes[a], bool), np.array(outcomes[b], bool)
+        assert (r.pairs, r.only_method, r.only_versus, r.both, r.neither) == (
+            12, (x & ~y).sum(), (~x & y).sum(), (x & y).sum(), (~x & ~y).sum())
+        assert r.sign_test_p == pytest.approx(sign_p(int((x & ~y).sum()), int((x ^ y).sum())), rel=1e-12)
+    assert table.loc[("Pred", "Manual"), "only_method"] == 6 and table.loc[("Pred", "Manual"), "only_versus"] == 1
+

@@ -6,8 +6,8 @@
   95% Wilson interval, mean time to success;
 * ``failures.csv``: per method, task and failure category, the count;
 * ``decisions.csv``: every switch of every trial (time, from, to, why) with the ground truth at it;
-* ``paired.csv``: each method against Manual on the same seeds: trials only it succeeded on, trials only Manual
-  succeeded on, and the exact two-sided sign test of those discordant pairs;
+* ``paired.csv``: every pair of methods on the same trials (seeds): trials only the one succeeded on, only the
+  other, both, neither, and the exact two-sided sign test of the discordant pairs;
 * ``summary.md`` (all of it for people), ``success.png`` (the paper's bar plot, whiskers the 95% Wilson
   intervals) and ``failures.png`` (failed trials stacked by category, a fixed colour per category).
 
@@ -79,24 +79,26 @@ def failures(trials: pd.DataFrame) -> pd.DataFrame:
 
 
 def paired(trials: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
-    """Each method against Manual on the same seeds (discordant pairs and their exact sign test)."""
+    """Every pair of methods on the same trials: trial k of a task has one seed whatever the method, so the two
+    methods' outcomes on it are a pair. Per pair of methods a, b (a before b in ``methods``): the paired trials,
+    those only a succeeded on, only b, both, neither, and the exact two-sided sign test of the discordant pairs
+    (under H0 each discordant pair favours a with probability 1/2)."""
+    from itertools import combinations
+
     from scipy.stats import binomtest
 
-    if "Manual" not in methods:
-        return pd.DataFrame()
-    base = trials[trials["method"] == "Manual"].set_index(["task", "seed"])["success"]
+    outcome = {m: trials[trials["method"] == m].set_index(["task", "seed"])["success"].astype(bool)
+               for m in methods}
     rows = []
-    for m in methods:
-        if m == "Manual":
-            continue
-        other = trials[trials["method"] == m].set_index(["task", "seed"])["success"]
-        both = pd.concat([other.rename("m"), base.rename("manual")], axis=1, join="inner")
-        only_m, only_manual = int((both.m & ~both.manual).sum()), int((~both.m & both.manual).sum())
-        n = only_m + only_manual
-        rows.append({"method": m, "pairs": len(both), "only_method": only_m, "only_manual": only_manual,
-                     "both": int((both.m & both.manual).sum()), "neither": int((~both.m & ~both.manual).sum()),
-                     "sign_test_p": float(binomtest(only_m, n).pvalue) if n else 1.0})
-    return pd.DataFrame(rows)
+    for a, b in combinations(methods, 2):
+        both = pd.concat([outcome[a].rename("a"), outcome[b].rename("b")], axis=1, join="inner")
+        only_a, only_b = int((both.a & ~both.b).sum()), int((~both.a & both.b).sum())
+        n = only_a + only_b
+        rows.append({"method": a, "versus": b, "pairs": len(both), "only_method": only_a, "only_versus": only_b,
+                     "both": int((both.a & both.b).sum()), "neither": int((~both.a & ~both.b).sum()),
+                     "sign_test_p": float(binomtest(only_a, n).pvalue) if n else 1.0})
+    columns = ["method", "versus", "pairs", "only_method", "only_versus", "both", "neither", "sign_test_p"]
+    return pd.DataFrame(rows, columns=columns)
 
 
 def switch_table(decisions: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
@@ -163,9 +165,13 @@ def markdown(summ, fails, pairs, models, config, switches=None) -> str:
                   "and the true state at that frame: the diagonal is right, the rest is what misled it.", "",
                   markdown_table(switches, "d"), ""]
     if not pairs.empty:
-        lines += ["## Paired against Manual (same seeds)", "",
-                  markdown_table(pairs.rename(columns={"only_method": "only this method", "only_manual": "only Manual",
-                                                  "sign_test_p": "sign test p"}), ".3f"), ""]
+        lines += ["## Paired comparisons (the same trials)", "",
+                  "Every pair of methods on the same trials (trial k of a task has one seed, so one hole "
+                  "displacement, friction and noise, whatever the method): the trials only the method succeeded "
+                  "on, only the one it is compared with, both, neither, and the exact two-sided sign test of the "
+                  "discordant trials.", "",
+                  markdown_table(pairs.rename(columns={"only_method": "only method", "only_versus": "only versus",
+                                                       "sign_test_p": "sign test p"}), ".3f"), ""]
     if models:
         table = pd.DataFrame([{"task": m["task"], "method": m["method"],
                                "val mean F1 trained": m["val_mean_f1_pretrained"],
