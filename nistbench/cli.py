@@ -697,6 +697,9 @@ def online(
     seed: Annotated[Optional[int], typer.Option(min=0, help="Trial k of task t has seed SEED + 1000 index(t) + k "
                                                             "(default 700000); it also seeds the models' "
                                                             "training split.")] = None,
+    model_seeds: Annotated[int, typer.Option("--model-seeds", min=1, help="Training seeds per learned model "
+                                             "(random_state SEED, SEED + 1, ...), each driving the same trials; "
+                                             "successes pooled over them.")] = 1,
     root: Annotated[Path, _ROOT] = Path("labels"),
     executor: Annotated[str, _EXECUTOR] = "local",
     ray_address: Annotated[Optional[str], _RAY_ADDRESS] = None,
@@ -718,7 +721,7 @@ def online(
                           time_limit_s=30.0 if quick and time_limit == 60.0 else time_limit, params=params,
                           confirm_frames=confirm_frames, max_resets=max_resets, drop_trigger=drop_trigger,
                           train_trials=str(train_trials) if train_trials is not None else None,
-                          seed=TRIAL_SEED if seed is None else seed)
+                          seed=TRIAL_SEED if seed is None else seed, model_seeds=model_seeds)
     name = ("online-quick" if quick else "online") + ("-with-trials" if train_trials is not None else "")
     path = out_dir or results_root(dataset.resolve().name, publish=publish) / name
     from nistbench.lock import folder_lock
@@ -747,10 +750,11 @@ def online(
     if replay:
         table = Table("task", "method", "trials", "accuracy", "mean F1",
                       title="each model against the ground truth: replayed on the Oracle's trials / on its own")
-        for (task, method), g in scores.groupby(["task", "method"], sort=False):
+        for (task, method, model_seed), g in scores.groupby(["task", "method", "model_seed"], sort=False):
             by = g.set_index("source").reindex(["replay", "own"])
             both = lambda col, fmt: " / ".join("-" if pd.isna(v) else format(v, fmt) for v in by[col])  # noqa: E731
-            table.add_row(task, method, both("trials", ".0f"), both("accuracy", ".3f"), both("mean_f1", ".3f"))
+            table.add_row(task, method + (f" (seed {model_seed})" if model_seed else ""), both("trials", ".0f"),
+                          both("accuracy", ".3f"), both("mean_f1", ".3f"))
         out.print(table)
         out.print(f"wrote {path}/replay.csv, replay_confusions.csv")
 

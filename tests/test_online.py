@@ -222,3 +222,67 @@ def test_paired_table_of_every_method_pair_against_a_count_by_hand():
         assert r.sign_test_p == pytest.approx(sign_p(int((x & ~y).sum()), int((x ^ y).sum())), rel=1e-12)
     assert table.loc[("Pred", "Manual"), "only_method"] == 6 and table.loc[("Pred", "Manual"), "only_versus"] == 1
 
+
+
+def test_model_seeds_pool_in_the_summary_and_score_shares_in_the_paired_table():
+    """Trials by hand, Pred with 3 model seeds and Manual with one: the summary pools Pred's 3 x 4 trials per
+    task and gives the std over seeds of the mean success; the paired table scores a trial by the share of
+    Pred's seeds that succeeded on it."""
+    from nistbench.online.report import paired, summarize
+
+    pred = {0: [1, 1, 0, 0, 1, 0, 1, 1], 1: [1, 0, 0, 0, 1, 1, 1, 1], 2: [1, 1, 1, 0, 1, 0, 0, 1]}  # 2 tasks x 4
+    manual = [0, 1, 0, 0, 1, 0, 1, 0]
+    rows = [{"task": ("usb", "dsub")[k // 4], "seed": 700000 + k, "method": "Pred", "model_seed": s,
+             "success": bool(v), "time_s": 10.0} for s, values in pred.items() for k, v in enumerate(values)]
+    rows += [{"task": ("usb", "dsub")[k // 4], "seed": 700000 + k, "method": "Manual", "model_seed": 0,
+              "success": bool(v), "time_s": 10.0} for k, v in enumerate(manual)]
+    trials = pd.DataFrame(rows)
+    summ = summarize(trials, ["Pred", "Manual"], ["usb", "dsub"]).set_index(["method", "task"])
+    usb = [v for s in pred.values() for v in s[:4]]
+    assert summ.at[("Pred", "usb"), "successes"] == sum(usb) and summ.at[("Pred", "usb"), "trials"] == 12
+    per_seed = [np.mean([np.mean(v[:4]), np.mean(v[4:])]) for v in pred.values()]
+    assert summ.at[("Pred", "mean"), "model_seeds"] == 3
+    assert summ.at[("Pred", "mean"), "seed_std"] == pytest.approx(np.std(per_seed, ddof=1))
+    assert summ.at[("Pred", "mean"), "success_rate"] == pytest.approx(np.mean(per_seed))
+    assert np.isnan(summ.at[("Manual", "mean"), "seed_std"]) and summ.at[("Manual", "mean"), "model_seeds"] == 1
+
+    share = np.mean(list(pred.values()), axis=0)  # per trial: the share of Pred's seeds that succeeded
+    r = paired(trials, ["Pred", "Manual"]).iloc[0]
+    assert (r.pairs, r.only_method, r.only_versus) == (8, (share > manual).sum(), (share < manual).sum())
+    assert (r.both, r.neither) == (((share == 1) & (np.array(manual) == 1)).sum(),
+                                   ((share == 0) & (np.array(manual) == 0)).sum())
+
+
+@pytest.mark.slow
+def test_an_experiment_with_two_model_seeds_end_to_end(estimation_split, tmp_path):
+    """`nistbench online --model-seeds 2 --replay` at the test scale: a model per seed (trained with
+    random_state SEED and SEED + 1 on the same runs), the same trial seeds for both, both in the tables and the
+    replay; rerun, nothing is redone."""
+    import json
+
+    from nistbench.labels import from_truth
+
+    ds = estimation_split[0]
+    from_truth(ds, tmp_path / "labels" / ds.name / "truth")
+    out = tmp_path / "out"
+    args = ["online", "--dataset", str(ds.root), "--tasks", "usb", "--trials", "1", "--methods",
+            "pred-mf,manual,oracle", "--quick", "--model-seeds", "2", "--replay", "--root",
+            str(tmp_path / "labels"), "--out", str(out), "--jobs", "2"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    infos = [json.loads((out / "models" / "usb" / name).read_text()) for name in ("Pred-MF.json", "Pred-MF-seed1.json")]
+    assert [i["model_seed"] for i in infos] == [0, 1]
+    assert infos[0]["pretrain_runs"] == infos[1]["pretrain_runs"] and infos[0]["key"] != infos[1]["key"]
+    trials = pd.read_csv(out / "trials.csv")
+    pred = trials[trials["method"] == "Pred-MF"]
+    assert pred["model_seed"].tolist() == [0, 1] and pred["run_id"].tolist() == ["usb-pred-mf-00", "usb-pred-mf-s1-00"]
+    assert pred["seed"].nunique() == 1 and set(trials["seed"]) == set(pred["seed"])  # one trial seed, every method
+    summary = pd.read_csv(out / "summary.csv").set_index(["method", "task"])
+    assert summary.at[("Pred-MF", "usb"), "trials"] == 2 and summary.at[("Manual", "usb"), "trials"] == 1
+    assert "model seeds" in (out / "summary.md").read_text()
+    replay = pd.read_csv(out / "replay.csv")
+    assert sorted(set(zip(replay["method"], replay["model_seed"]))) == [("Pred-MF", 0), ("Pred-MF", 1)]
+    own = replay[replay["source"] == "own"].set_index("model_seed")["trials"]
+    assert own.to_dict() == {0: 1, 1: 1}  # each seed's own trial
+    again = CliRunner().invoke(app, [a for a in args if a != "--replay"])
+    assert again.exit_code == 0 and "0 trial(s) run, 4 kept" in again.output, again.output

@@ -60,3 +60,24 @@ def test_online_plans_a_model_per_task_and_learned_method_and_paired_trials(tmp_
     assert relabelled.trials[2]["key"] == p.trials[2]["key"]  # Manual's trials do not depend on the labels
     resimulated = online_plan.plan_units(config, tmp_path, sim={"image_px": 128}, runs={"r0": "c0"}, labels="L")
     assert resimulated.models[0]["key"] == p.models[0]["key"] and resimulated.trials[2]["key"] != p.trials[2]["key"]
+
+
+def test_online_model_seeds_add_models_and_trials_keeping_the_first_seeds_keys(tmp_path):
+    """Three model seeds: three models per task and learned method, each driving the same trial seeds; the first
+    seed's models, files, run ids and keys are those of a one-seed experiment; Manual's trials are not repeated."""
+    one = OnlineConfig(dataset="d", tasks=("usb",), trials=2, methods=("Pred", "Manual"))
+    three = OnlineConfig(dataset="d", tasks=("usb",), trials=2, methods=("Pred", "Manual"), model_seeds=3)
+    args = dict(sim={"image_px": 64}, runs={"r0": "c0"}, labels="L")
+    p1, p3 = online_plan.plan_units(one, tmp_path, **args), online_plan.plan_units(three, tmp_path, **args)
+    assert [(m["method"], m["model_seed"], Path(m["path"]).name) for m in p3.models] == [
+        ("Pred", 0, "Pred.nbm"), ("Pred", 1, "Pred-seed1.nbm"), ("Pred", 2, "Pred-seed2.nbm")]
+    assert p3.models[0] == p1.models[0] and len({m["key"] for m in p3.models}) == 3
+    assert [t["run_id"] for t in p3.trials] == ["usb-pred-00", "usb-pred-01", "usb-pred-s1-00", "usb-pred-s1-01",
+                                                "usb-pred-s2-00", "usb-pred-s2-01", "usb-manual-00", "usb-manual-01"]
+    assert [t for t in p3.trials if t["model_seed"] == 0] == p1.trials  # seed 0: the one-seed experiment's
+    by = {(t["method"], t["model_seed"], t["k"]): t for t in p3.trials}
+    assert by["Pred", 2, 1]["seed"] == by["Pred", 0, 1]["seed"] == by["Manual", 0, 1]["seed"]  # paired
+    assert by["Pred", 2, 1]["model"] == p3.models[2]["path"] and by["Pred", 2, 1]["key"] != by["Pred", 0, 1]["key"]
+    assert [online_plan.parse_model_file(Path(m["path"]).stem) for m in p3.models] == [
+        ("Pred", 0), ("Pred", 1), ("Pred", 2)]
+    assert online_plan.parse_model_file("Pred-MF") == ("Pred-MF", 0)

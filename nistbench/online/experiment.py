@@ -12,7 +12,8 @@ give it.
 Everything is written under ``OUT``:
 
 * ``models/<task>/<method>.nbm`` (the saved estimator: data, never a pickle; + ``.json``: the training and
-  fine-tuning runs, validation scores, seconds);
+  fine-tuning runs, validation scores, seconds); with ``model_seeds`` above 1, ``<method>-seed<s>.nbm`` for the
+  models trained with the seeds after the first, each driving the same trials (``<task>-<method>-s<s>-<k>``);
 * ``runs/<run_id>.mcap``: every trial as a format-v1 run with ``/estimator/belief`` and
   ``/controller/decision`` (``OUT`` is a dataset: ``nistbench label OUT --prelabel recorded`` opens a trial);
 * ``trials/<run_id>.json``: each trial's result and decisions (with the ground truth at each), keyed, so a
@@ -76,6 +77,7 @@ class OnlineConfig:
     quick: bool = False  # trials at the test scale of the dataset's settings (64 px images, a 10 s search)
     params: dict = field(default_factory=dict)  # method name -> constructor parameters (tests: epochs)
     train_trials: str | None = None  # an earlier experiment's folder: its recorded trials join the training runs
+    model_seeds: int = 1  # training seeds per learned model (random_state seed, seed + 1, ...): each drives the trials
 
     def __post_init__(self) -> None:
         from nistbench.estimation.base import resolve_method
@@ -91,6 +93,8 @@ class OnlineConfig:
             raise OnlineError("give at least one task and one method")
         if self.trials < 1:
             raise OnlineError(f"--trials must be at least 1, got {self.trials}")
+        if self.model_seeds < 1:
+            raise OnlineError(f"--model-seeds must be at least 1, got {self.model_seeds}")
         if self.confirm_frames < 1 or self.max_resets < 0:
             raise OnlineError(f"--confirm-frames must be at least 1 and --max-resets at least 0, got "
                               f"{self.confirm_frames} and {self.max_resets}")
@@ -107,8 +111,10 @@ class OnlineConfig:
 # --- training ----------------------------------------------------------------------------------------------------
 
 
-def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str, key: str) -> dict:
-    """Task: train ``method`` on every other task's runs, fine-tune it on ``task``'s, save it to ``path``."""
+def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str, key: str,
+                model_seed: int = 0) -> dict:
+    """Task: train ``method`` on every other task's runs, fine-tune it on ``task``'s, save it to ``path``. The
+    runs are split with ``config.seed`` whatever the model seed; training uses ``config.seed + model_seed``."""
     from nistbench.bench.metrics import frame_scores
     from nistbench.dataset import Dataset
     from nistbench.estimation.base import create
@@ -134,7 +140,8 @@ def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str
         for name, part in (("pre_train", trials[~own_trial]), ("ft_train", trials[own_trial])):
             added[name] = sorted(part["run_id"].astype(str).unique())
             pick[name] = pd.concat([pick[name], part], ignore_index=True)
-    est = create(method, random_state=config.seed, backbone=config.backbone, **config.params.get(method, {}))
+    est = create(method, random_state=config.seed + model_seed, backbone=config.backbone,
+                 **config.params.get(method, {}))
     t0 = time.perf_counter()
     with torch_threads(1):
         est.fit(pick["pre_train"], pick["pre_val"])
@@ -150,7 +157,7 @@ def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str
         return frame_scores(np.concatenate(y_true), np.concatenate(y_pred))["mean_f1"]
 
     tuned.save(path)
-    info = {"task": task, "method": method, "key": key, "pretrain_runs": pre_train, "pretrain_val_runs": pre_val,
+    info = {"task": task, "method": method, "model_seed": model_seed, "key": key, "pretrain_runs": pre_train, "pretrain_val_runs": pre_val,
             "finetune_runs": ft_train, "finetune_val_runs": ft_val, "fit_s": t1 - t0, "finetune_s": t2 - t1,
             "val_mean_f1_pretrained": score(est), "val_mean_f1_finetuned": score(tuned),
             **({"pretrain_trials": added["pre_train"], "finetune_trials": added["ft_train"]}
@@ -221,7 +228,8 @@ def run_one(_shared, out: str, trial: dict, sim: dict, time_limit_s: float, mach
     def truth_at(t_s: float):  # the ground truth at the camera frame whose estimate made the switch
         return r.truth[min(int(t_s * rate + 1e-6), len(r.truth) - 1)] if r.truth else None
 
-    result = {"run_id": trial["run_id"], "task": r.task, "method": r.method, "trial": trial["k"], "seed": r.seed,
+    result = {"run_id": trial["run_id"], "task": r.task, "method": r.method, "model_seed": trial["model_seed"],
+              "trial": trial["k"], "seed": r.seed,
               "success": bool(r.success), "outcome": r.outcome, "time_s": float(r.time_s), "resets": r.resets,
               "switches": len(r.decisions), "hole_x_m": r.hole_m[0], "hole_y_m": r.hole_m[1],
               "hole_z_m": r.hole_m[2], "wall_s": float(r.wall_s), "key": trial["key"], "format": RESULT_FORMAT,
@@ -288,15 +296,17 @@ def _run_online(config: OnlineConfig, out: str | Path, *, jobs: int = 1, rerun: 
         Path(m["path"]).parent.mkdir(parents=True, exist_ok=True)
     (p.out / "trials").mkdir(exist_ok=True)
     results = list(done.values()) + _execute(
-        [(config, m["task"], m["method"], m["path"], m["key"]) for m in models],
+        [(config, m["task"], m["method"], m["path"], m["key"], m["model_seed"]) for m in models],
         [(str(p.out), t, p.sim, config.time_limit_s, machine_settings(config)) for t in todo],
         jobs=jobs, progress=progress, label=_label(len(models), len(todo)), engine=engine)
     wanted = {t["run_id"] for t in p.trials}
-    results = sorted((r for r in results if r["run_id"] in wanted), key=lambda r: (r["task"], r["method"], r["trial"]))
+    results = sorted((r for r in results if r["run_id"] in wanted),
+                     key=lambda r: (r["task"], r["method"], r.get("model_seed", 0), r["trial"]))
     decisions = pd.DataFrame([{"run_id": r["run_id"], "task": r["task"], "method": r["method"], **d}
                               for r in results for d in r["decisions"]])
-    trials = pd.DataFrame([{k: v for k, v in r.items() if k not in ("decisions", "format")} for r in results])
-    trials = trials.sort_values(["task", "method", "trial"]).reset_index(drop=True)
+    trials = pd.DataFrame([{"model_seed": 0, **{k: v for k, v in r.items() if k not in ("decisions", "format")}}
+                           for r in results])
+    trials = trials.sort_values(["task", "method", "model_seed", "trial"]).reset_index(drop=True)
     model_info = [json.loads(Path(m["path"]).with_suffix(".json").read_text()) for m in p.models]
     report.write(p.out, trials, config, model_info, decisions)
     return OnlineResult(trials, model_info, len(todo), time.perf_counter() - t0)

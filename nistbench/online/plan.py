@@ -28,8 +28,23 @@ def trial_seed(config: OnlineConfig, task: str, k: int) -> int:
     return config.seed + 1000 * list(TASKS).index(task) + k
 
 
-def trial_id(task: str, method: str, k: int) -> str:
-    return f"{task}-{method.lower()}-{k:02d}"
+def trial_id(task: str, method: str, k: int, model_seed: int = 0) -> str:
+    return f"{task}-{method.lower()}-{k:02d}" if not model_seed else f"{task}-{method.lower()}-s{model_seed}-{k:02d}"
+
+
+def model_file(method: str, model_seed: int = 0) -> str:
+    """The model's file name in ``models/<task>/``: ``<method>.nbm``, ``<method>-seed<s>.nbm`` after the first seed."""
+    from nistbench.estimation.base import MODEL_SUFFIX
+
+    return f"{method}{MODEL_SUFFIX}" if not model_seed else f"{method}-seed{model_seed}{MODEL_SUFFIX}"
+
+
+def parse_model_file(stem: str) -> tuple[str, int]:
+    """(method, model seed) of a model file's stem (``model_file`` without its suffix)."""
+    import re
+
+    m = re.fullmatch(r"(.+)-seed([1-9][0-9]*)", stem)
+    return (m.group(1), int(m.group(2))) if m else (stem, 0)
 
 
 def model_code(methods) -> str:
@@ -63,30 +78,33 @@ class Plan:
 
 def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[str, str],
                labels: str | None) -> Plan:
-    """The models (one per task and learned method) and trials (``config.trials`` per task and method) of
-    ``config``; ``runs``: the training dataset's run id -> content key, ``labels``: the label set's digest."""
-    from nistbench.estimation.base import MODEL_SUFFIX
-
+    """The models (one per task, learned method and model seed) and trials (``config.trials`` per task, method
+    and model seed; one set for a method without a model) of ``config``; ``runs``: the training dataset's run id
+    -> content key, ``labels``: the label set's digest. The first model seed's keys, files and run ids are those
+    of an experiment with one."""
     out = Path(out)
     base_key = store.key(FORMAT, sim, config.time_limit_s, machine_settings(config), trial_code())
     models, trials = [], []
     for task in config.tasks:
         for method in config.learned:
-            key = store.key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views,
-                            config.val_fraction, config.params.get(method, {}), task, method, config.seed)
-            models.append({"task": task, "method": method, "key": key,
-                           "path": str(out / "models" / task / f"{method}{MODEL_SUFFIX}")})
-    model_key = {(m["task"], m["method"]): m for m in models}
+            for s in range(config.model_seeds):
+                key = store.key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views,
+                                config.val_fraction, config.params.get(method, {}), task, method, config.seed,
+                                *([("model seed", s)] if s else []))
+                models.append({"task": task, "method": method, "model_seed": s, "key": key,
+                               "path": str(out / "models" / task / model_file(method, s))})
+    model_key = {(m["task"], m["method"], m["model_seed"]): m for m in models}
     for task in config.tasks:
         for method in config.methods:
-            model = model_key.get((task, method))
-            for k in range(config.trials):
-                seed = trial_seed(config, task, k)
-                trials.append({"task": task, "method": method, "k": k, "seed": seed,
-                               "run_id": trial_id(task, method, k),
-                               "key": store.key(base_key, seed, method, model["key"] if model else None),
-                               "model": model["path"] if model else None,
-                               "model_key": model["key"] if model else None})
+            for s in range(config.model_seeds if method in config.learned else 1):
+                model = model_key.get((task, method, s))
+                for k in range(config.trials):
+                    seed = trial_seed(config, task, k)
+                    trials.append({"task": task, "method": method, "model_seed": s, "k": k, "seed": seed,
+                                   "run_id": trial_id(task, method, k, s),
+                                   "key": store.key(base_key, seed, method, model["key"] if model else None),
+                                   "model": model["path"] if model else None,
+                                   "model_key": model["key"] if model else None})
     return Plan(config, out, sim, base_key, models, trials)
 
 

@@ -11,7 +11,7 @@ closed-loop runs without the consequences of its own; its **own** trials (the es
 first two is the closed loop's runs differing from the dataset's; between the last two, the method's errors
 feeding back.
 
-Per task and learned method (``OUT/models/<task>/<method>.nbm``) and source (``replay``: the Oracle's trials of
+Per task, learned method and model seed (``OUT/models/<task>/<method>.nbm``, ``<method>-seed<s>.nbm``) and source (``replay``: the Oracle's trials of
 the task; ``own``: the method's): frames, accuracy, mean F1 over the states present, F1 per state; and the
 confusions a state machine acts on: maximal spans of at least ``confirm_frames`` consecutive frames estimated as
 one state while the truth is another, counted per (true, estimated) pair with their frames (the state machine
@@ -29,6 +29,7 @@ import pandas as pd
 
 from nistbench.atomic import write_atomic
 from nistbench.errors import NistbenchError
+from nistbench.online.plan import parse_model_file
 from nistbench.progress import track
 
 
@@ -84,16 +85,19 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
         raise ReplayError(f"{out} has no Oracle trials to replay; run nistbench online with --methods including "
                           f"oracle")
     ds = Dataset.open(out)
-    models = sorted((p.parent.name, p.stem) for p in (out / "models").glob("*/*.nbm"))
+    models = sorted((p.parent.name, *parse_model_file(p.stem), p) for p in (out / "models").glob("*/*.nbm"))
     if not models:
         raise ReplayError(f"{out} has no trained models (models/<task>/<method>.nbm)")
+    if "model_seed" not in trials.columns:  # a folder before model seeds: one each
+        trials = trials.assign(model_seed=0)
     rows, confusions = [], []
     frames_of: dict[str, pd.DataFrame] = {}
-    for task, method in track(models, "replaying trials", total=len(models), enabled=progress):
-        model = Estimator.load(out / "models" / task / f"{method}.nbm")
+    for task, method, model_seed, path in track(models, "replaying trials", total=len(models), enabled=progress):
+        model = Estimator.load(path)
         states = list(model.states_)
         oracle = trials[(trials["task"] == task) & (trials["method"] == ORACLE)]["run_id"].tolist()
-        own = trials[(trials["task"] == task) & (trials["method"] == method)]["run_id"].tolist()
+        own = trials[(trials["task"] == task) & (trials["method"] == method)
+                     & (trials["model_seed"] == model_seed)]["run_id"].tolist()
         for source, run_ids in (("replay", oracle), ("own", own)):
             truth, estimate = [], []
             for run_id in run_ids:
@@ -109,16 +113,19 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
                 truth.append(t)
                 estimate.append(e)
                 for true, est, n in held_confusions(t, e, confirm):
-                    confusions.append({"task": task, "method": method, "source": source, "truth": true,
-                                       "estimate": est, "frames": n})
+                    confusions.append({"task": task, "method": method, "model_seed": model_seed, "source": source,
+                                       "truth": true, "estimate": est, "frames": n})
             if truth:
-                rows.append({"task": task, "method": method, "source": source, "trials": len(run_ids),
+                rows.append({"task": task, "method": method, "model_seed": model_seed, "source": source,
+                             "trials": len(run_ids),
                              **_scores(np.concatenate(truth), np.concatenate(estimate), states)})
     scores = pd.DataFrame(rows)
-    spans = pd.DataFrame(confusions, columns=["task", "method", "source", "truth", "estimate", "frames"])
-    table = (spans.groupby(["task", "method", "source", "truth", "estimate"], as_index=False)
+    spans = pd.DataFrame(confusions, columns=["task", "method", "model_seed", "source", "truth", "estimate",
+                                              "frames"])
+    table = (spans.groupby(["task", "method", "model_seed", "source", "truth", "estimate"], as_index=False)
              .agg(spans=("frames", "size"), frames=("frames", "sum"))
-             .sort_values(["task", "method", "source", "spans"], ascending=[True, True, True, False]))
+             .sort_values(["task", "method", "model_seed", "source", "spans"],
+                          ascending=[True, True, True, True, False]))
     write_atomic(out / "replay.csv", scores.to_csv(index=False))
     write_atomic(out / "replay_confusions.csv", table.to_csv(index=False))
     return scores, table

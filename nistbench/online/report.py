@@ -53,21 +53,31 @@ def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
 
 
 def summarize(trials: pd.DataFrame, methods: list[str], tasks: list[str]) -> pd.DataFrame:
+    """Per method and task (and ``mean``): successes and trials pooled over the method's model seeds, the rate,
+    its 95% Wilson interval (over the pooled trials; with several model seeds they share trial seeds, so the
+    interval is narrower than independent trials would give), the mean time to success; and in the ``mean``
+    row the number of model seeds and the std over them of the mean success over tasks (NaN with one seed)."""
+    trials = trials if "model_seed" in trials.columns else trials.assign(model_seed=0)
     rows = []
     for m in methods:
         per_task = []
+        mine = trials[trials["method"] == m]
         for t in [*tasks, "mean"]:
-            g = trials[(trials["method"] == m) & (trials["task"] == t)] if t != "mean" \
-                else trials[trials["method"] == m]
+            g = mine[mine["task"] == t] if t != "mean" else mine
             n, k = len(g), int(g["success"].sum())
             low, high = wilson(k, n)
             rate = float(np.mean(per_task)) if t == "mean" and per_task else (k / n if n else float("nan"))
             if t != "mean":
                 per_task.append(rate)
             times = g.loc[g["success"], "time_s"]
-            rows.append({"method": m, "task": t, "successes": k, "trials": n, "success_rate": rate,
-                         "ci_low": low, "ci_high": high,
-                         "mean_time_to_success_s": float(times.mean()) if len(times) else float("nan")})
+            row = {"method": m, "task": t, "successes": k, "trials": n, "success_rate": rate,
+                   "ci_low": low, "ci_high": high,
+                   "mean_time_to_success_s": float(times.mean()) if len(times) else float("nan")}
+            if t == "mean":
+                by_seed = mine.groupby(["model_seed", "task"])["success"].mean().groupby("model_seed").mean()
+                row.update(model_seeds=len(by_seed), seed_std=float(by_seed.std(ddof=1)) if len(by_seed) > 1
+                           else float("nan"))
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -82,20 +92,23 @@ def paired(trials: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
     """Every pair of methods on the same trials: trial k of a task has one seed whatever the method, so the two
     methods' outcomes on it are a pair. Per pair of methods a, b (a before b in ``methods``): the paired trials,
     those only a succeeded on, only b, both, neither, and the exact two-sided sign test of the discordant pairs
-    (under H0 each discordant pair favours a with probability 1/2)."""
+    (under H0 each discordant pair favours a with probability 1/2). A method with several model seeds scores a
+    trial by the share of its seeds that succeeded on it: "only a" is then a trial a scored higher on, "both"
+    and "neither" one every seed of both succeeded or failed on (equal shares in between are ties, in none)."""
     from itertools import combinations
 
     from scipy.stats import binomtest
 
-    outcome = {m: trials[trials["method"] == m].set_index(["task", "seed"])["success"].astype(bool)
-               for m in methods}
+    # a method's outcome on a trial: its success, or with several model seeds the share of them that succeeded
+    score = {m: trials[trials["method"] == m].groupby(["task", "seed"])["success"].mean() for m in methods}
     rows = []
     for a, b in combinations(methods, 2):
-        both = pd.concat([outcome[a].rename("a"), outcome[b].rename("b")], axis=1, join="inner")
-        only_a, only_b = int((both.a & ~both.b).sum()), int((~both.a & both.b).sum())
+        both = pd.concat([score[a].rename("a"), score[b].rename("b")], axis=1, join="inner")
+        only_a, only_b = int((both.a > both.b).sum()), int((both.a < both.b).sum())
         n = only_a + only_b
         rows.append({"method": a, "versus": b, "pairs": len(both), "only_method": only_a, "only_versus": only_b,
-                     "both": int((both.a & both.b).sum()), "neither": int((~both.a & ~both.b).sum()),
+                     "both": int(((both.a == 1) & (both.b == 1)).sum()),
+                     "neither": int(((both.a == 0) & (both.b == 0)).sum()),
                      "sign_test_p": float(binomtest(only_a, n).pvalue) if n else 1.0})
     columns = ["method", "versus", "pairs", "only_method", "only_versus", "both", "neither", "sign_test_p"]
     return pd.DataFrame(rows, columns=columns)
@@ -140,6 +153,10 @@ def success_table(summ: pd.DataFrame, tasks: list[str]) -> pd.DataFrame:
         wide[m] = {t: f"{g.at[t, 'successes']}/{g.at[t, 'trials']} ({g.at[t, 'success_rate']:.2f})"
                    for t in tasks}
         wide[m]["mean"] = f"{g.at['mean', 'success_rate']:.2f}"
+        if "model_seeds" in g.columns and summ["model_seeds"].max() > 1:
+            std = g.at["mean", "seed_std"]
+            wide[m]["model seeds"] = f"{int(g.at['mean', 'model_seeds'])}"
+            wide[m]["mean: std over model seeds"] = f"{std:.2f}" if np.isfinite(std) else "-"
         time_s = g.at["mean", "mean_time_to_success_s"]  # over every successful trial
         wide[m]["mean time to success (s)"] = f"{time_s:.1f}" if np.isfinite(time_s) else "-"
     return pd.DataFrame(wide).T.reset_index(names="method")
@@ -152,7 +169,11 @@ def markdown(summ, fails, pairs, models, config, switches=None) -> str:
              f"seeds (trial k of a task: seed {config.seed} + 1000·task index + k) for every method; the trial "
              f"fails past {config.time_limit_s:.0f} s. Simulated (MuJoCo), trained on `{config.dataset}` "
              f"(labels `{config.labels}`). Success: the state machine stopped on FULLYINSERTED and the part is "
-             f"fully inserted. Rates are successes / trials; the mean is over tasks.", "",
+             f"fully inserted. Rates are successes / trials; the mean is over tasks."
+             + (f" Each learned method trained with {seeds} model seeds (random_state {config.seed} + 0..{seeds - 1}),"
+                f" each driving the same trials: its successes and trials are pooled over them, and the Wilson "
+                f"intervals of `summary.csv` treat the pooled trials as independent, which trials sharing a seed "
+                f"are not." if (seeds := getattr(config, "model_seeds", 1)) > 1 else ""), "",
              "## Success", "", markdown_table(success_table(summ, tasks), ".2f"),
              f"The paper (real robot): Pred {PAPER['Pred mean success rate']:.2f} mean; {PAPER['note']}.", ""]
     if not fails.empty:
@@ -212,7 +233,8 @@ def rerender(folder: str | Path) -> dict:
         missing = [k for k in STORED_SETTINGS if k not in config]
         if missing:
             raise ReportError(f"config.json lacks {', '.join(missing)}", path=folder)
-        settings = SimpleNamespace(**{k: config[k] for k in STORED_SETTINGS})
+        settings = SimpleNamespace(**{k: config[k] for k in STORED_SETTINGS},
+                                   model_seeds=config.get("model_seeds", 1))  # folders before model seeds: 1
         trials = _stored(folder, "trials.csv", _read_table)
         decisions = _stored(folder, "decisions.csv", _read_table)
         models = _stored(folder, "models.json", json.loads)
@@ -237,14 +259,18 @@ def _stored(folder: Path, name: str, parse):
 
 
 def _plots(out: Path, summ: pd.DataFrame, fails: pd.DataFrame, methods, tasks, config) -> None:
-    save_figure(success_figure(summ, list(methods), list(tasks), config.trials), out / "success.png")
-    save_figure(failures_figure(fails, list(methods), config.trials * len(tasks)), out / "failures.png")
+    seeds = getattr(config, "model_seeds", 1)
+    save_figure(success_figure(summ, list(methods), list(tasks), config.trials, model_seeds=seeds),
+                out / "success.png")
+    totals = sorted(set(summ[summ["task"] == "mean"]["trials"].astype(int)))
+    save_figure(failures_figure(fails, list(methods), " or ".join(map(str, totals))), out / "failures.png")
 
 
-def success_figure(summ: pd.DataFrame, methods: list[str], tasks: list[str], trials: int):
+def success_figure(summ: pd.DataFrame, methods: list[str], tasks: list[str], trials: int, *, model_seeds: int = 1):
     """Success rate per task and method (``summarize``), and the mean over tasks, with each rate's 95% Wilson
     interval as a whisker; the mean's whisker is the Wilson interval of the method's trials pooled over tasks,
-    drawn when the tasks have the same number of trials (then the mean over tasks is the pooled rate)."""
+    drawn when the tasks have the same number of trials (then the mean over tasks is the pooled rate). With
+    ``model_seeds`` above 1 a learned method's rates pool its seeds' trials, as ``summarize`` does."""
     from matplotlib.lines import Line2D
 
     from nistbench.bench.render import method_colour, new_figure
@@ -271,20 +297,22 @@ def success_figure(summ: pd.DataFrame, methods: list[str], tasks: list[str], tri
                                  linestyles="--", label="paper: Pred mean (real robot)"))
     mean = "mean: all its trials pooled" if pooled_mean else "mean: none, the tasks have unequal trials"
     handles.append(Line2D([], [], color="black", marker="|", markersize=9, markeredgewidth=0.8, ls="none",
-                          label=f"whisker: 95% Wilson interval\nof the success rate (a task:\nits {trials} trials; "
-                                f"{mean})"))
+                          label=f"whisker: 95% Wilson interval\nof the success rate (a task:\nits {trials} trials"
+                                + (f" x {model_seeds}\nmodel seeds for a learned\nmethod" if model_seeds > 1 else "")
+                                + f"; {mean})"))
     ax.set_xticks(x, groups)
     ax.set_ylim(0, 1.04)
     ax.set_xlabel("task (mean: the mean over tasks)", fontsize=9)
     ax.set_ylabel("success rate (successes / trials)", fontsize=9)
-    ax.set_title(f"Closed-loop insertion, {trials} paired trials per task (simulated)", fontsize=10)
+    seeds = f", {model_seeds} model seeds" if model_seeds > 1 else ""
+    ax.set_title(f"Closed-loop insertion, {trials} paired trials per task{seeds} (simulated)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0, fontsize=7,
               frameon=False)
     return fig
 
 
-def failures_figure(fails: pd.DataFrame, methods: list[str], trials_per_method: int):
+def failures_figure(fails: pd.DataFrame, methods: list[str], trials_per_method: int | str):
     """Failed trials per method, stacked by failure category (``failures``), each category in its colour
     (``FAILURE_COLOURS``) and in the order of ``FAILURES``; the legend right of the axes, the y axis above the
     tallest stack."""
