@@ -47,7 +47,7 @@ import json
 import re
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -291,33 +291,13 @@ class Span:
 
 
 @dataclass
-class BagRun:
-    """One run's part of its bag's first pass (:func:`cut_run`); the second pass (:func:`write_run`) fills
-    ``frames`` and ``images_encoded``."""
+class BagRun(BagData):
+    """One run's part of its bag's first pass (:func:`cut_run`): every stream, time and marker inside ``span``;
+    the second pass (:func:`write_run`) fills ``frames`` and ``images_encoded``."""
 
-    bag: Path
-    kind: str
-    span: Span
-    wrench: Samples
-    pose: Samples
-    twist: Samples
-    twist_derived: bool
-    image_topic: str
-    images: Times
-    camera_info: bytes | None
-    camera_size: tuple[int, int] | None
-    extras: dict[str, Extra]
-    primitives: list[tuple[int, str]]
-    use_header: bool
-    ros2: Ros2Copy
-    damage: Damage | None = None
-    skipped: list[str] = field(default_factory=list)
+    span: Span | None = None
     frames: int = 0
     images_encoded: int = 0
-
-    @property
-    def start_ns(self) -> int:
-        return min(_firsts(self.wrench, self.pose, self.twist, self.images.t_ns, self.primitives, self.extras))
 
     @property
     def log_range(self) -> tuple[int, int]:
@@ -759,12 +739,12 @@ def cut_run(data: BagData, span: Span) -> BagRun:
     """The samples of ``data`` inside ``span`` (each stream read and derived over the whole bag, then cut); a
     span without a sample of wrench, pose, twist or image is refused."""
     a, b = span.start_ns, span.end_ns
-    run = BagRun(data.bag, data.kind, span, data.wrench.inside(a, b), data.pose.inside(a, b),
-                 data.twist.inside(a, b), data.twist_derived, data.image_topic, data.images.inside(a, b),
-                 data.camera_info, data.camera_size,
-                 {topic: Extra(e.msgtype, e.definition, e.times.inside(a, b)) for topic, e in data.extras.items()},
-                 [(t, p) for t, p in data.primitives if a <= t < b], data.use_header, data.ros2, data.damage,
-                 data.skipped)
+    inside = {"wrench": data.wrench.inside(a, b), "pose": data.pose.inside(a, b), "twist": data.twist.inside(a, b),
+              "images": data.images.inside(a, b),
+              "extras": {topic: Extra(e.msgtype, e.definition, e.times.inside(a, b)) for topic, e in data.extras.items()},
+              "primitives": [(t, p) for t, p in data.primitives if a <= t < b],
+              "markers": [(t, v) for t, v in data.markers if a <= t < b]}
+    run = BagRun(**{f.name: inside.get(f.name, getattr(data, f.name)) for f in fields(BagData)}, span=span)
     for name, count in (("wrench", len(run.wrench.t_ns)), ("pose", len(run.pose.t_ns)),
                         ("twist", len(run.twist.t_ns)), ("image", len(run.images.t_ns))):
         if count == 0:
