@@ -110,6 +110,8 @@ def drops(results: Path) -> str:
     """Each method's accuracy and mean F1 under kfold, loto and family (fold means), and the drop from kfold."""
     tables = {p: pd.read_csv(results / p / "summary.csv").set_index("method") for p in PROTOCOLS
               if (results / p / "summary.csv").exists()}
+    if "kfold" not in tables:
+        return "(not published: kfold)"
     shown = [p for p in PROTOCOLS if p in tables]
     lines = ["| method | " + " | ".join([*shown, *(f"kfold -> {p}" for p in shown[1:])]) + " |",
              "|---|" + "---:|" * (2 * len(shown) - 1)]

@@ -518,6 +518,10 @@ def splits(
     for protocol, folds in made.items():  # all are built before any is written
         path = sp.write(target / f"{protocol}.json", ds.name, protocol, folds, seed=seed)
         out.print(f"wrote {path} ({len(folds)} folds)")
+    for path in existing:  # --overwrite: a protocol this dataset no longer allows keeps no split of other runs
+        if path.stem not in made:
+            path.unlink()
+            out.print(f"removed {path} (no {path.stem} split of this dataset)")
 
 
 _ROOT = typer.Option("--root", help="Folder holding label sets as ROOT/<dataset>/<annotator>/.")

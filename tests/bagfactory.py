@@ -239,8 +239,6 @@ def stamp_ns(msg) -> int:
     return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
 
-
-
 def qmul(a, b):
     ax, ay, az, aw = a
     bx, by, bz, bw = b
@@ -263,8 +261,9 @@ def slerp(q0, q1, u):
     return (np.sin((1 - u) * theta) * q0 + np.sin(u * theta) * q1) / np.sin(theta)
 
 
-def tool_in_world(tf: list, t_ns: int):
-    """world -> tool0 at t_ns from the decoded /tf messages (base_link -> tool0) and the static world -> base_link."""
+def tool_in_world(tf: list, t_ns: int, tf_static: list | None = None):
+    """world -> tool0 at t_ns from the decoded /tf messages (base_link -> tool0) and the static world -> base_link:
+    the one in the decoded /tf_static messages ``tf_static``, else the one ``write_bag`` writes (``STATIC``)."""
     times = [stamp_ns(m.transforms[0]) for _, m in tf]
     k = int(np.searchsorted(times, t_ns, side="right")) - 1
     k = min(k, len(times) - 2)
@@ -276,4 +275,8 @@ def tool_in_world(tf: list, t_ns: int):
     q_bt = slerp([a.rotation.x, a.rotation.y, a.rotation.z, a.rotation.w],
                   [b.rotation.x, b.rotation.y, b.rotation.z, b.rotation.w], u)
     _, p_wb, q_wb = STATIC["base_link"]
+    if tf_static is not None:
+        (w,) = [x.transform for _, m in tf_static for x in m.transforms if x.child_frame_id == "base_link"]
+        p_wb = (w.translation.x, w.translation.y, w.translation.z)
+        q_wb = (w.rotation.x, w.rotation.y, w.rotation.z, w.rotation.w)
     return np.asarray(p_wb) + qrot(q_wb, p_bt), qmul(q_wb, q_bt)

@@ -95,12 +95,17 @@ def test_import_label_eval_export_and_back(trip, domain):
     assert result.exit_code == 0, result.output
     assert "no loto split: loto needs runs of at least 2 tasks" in result.output  # one task: kfold only
     assert sorted(p.name for p in (root / "splits").iterdir()) == ["kfold.json"]
+    (root / "splits" / "loto.json").write_text((root / "splits" / "kfold.json").read_text())  # an earlier one's
+    result = runner.invoke(app, ["splits", str(ds_path), "--out", str(root / "splits"), "--overwrite"])
+    assert result.exit_code == 0 and "removed" in result.output, result.output
+    assert sorted(p.name for p in (root / "splits").iterdir()) == ["kfold.json"]
     results = root / "results"
     result = runner.invoke(app, ["eval", "--dataset", str(ds_path), "--protocol", "kfold", "--labels", "ida",
                                  "--root", str(labels), "--splits", str(root / "splits" / "kfold.json"),
                                  "--methods", "Manual,State-MF", "--seeds", "1", "--out", str(results)])
     assert result.exit_code == 0, result.output
-    summary = pd.read_csv(next(results.rglob("summary.csv")))
+    assert json.loads((results / "config.json").read_text())["labels"] == "ida"  # scored on the typed labels
+    summary = pd.read_csv(results / "summary.csv")
     assert set(summary["method"]) == {"Manual", "State-MF"}
     assert summary["accuracy_mean"].between(0, 1).all() and summary["accuracy_mean"].notna().all()
 
@@ -132,8 +137,8 @@ def test_import_label_eval_export_and_back(trip, domain):
         frame_t = rows["t_ns"].to_numpy(np.int64)
         image_msgs = src["/camera/image"]
         image_t = np.array([stamp_ns(m) for _, m in image_msgs])
-        first = int(np.searchsorted(image_t, frame_t[0]))
-        assert (image_t[first:] == frame_t).all(), name  # every frame from the first with a full state
+        first = int(np.searchsorted(image_t, frame_t[0]))  # the export starts at the first frame with a full state
+        assert first <= 1 and (image_t[first:] == frame_t).all(), name
         state = np.stack(rows["observation.state"].to_numpy()).astype(np.float64)
         col = {n: state[:, k] for k, n in enumerate(names)}
 
@@ -148,7 +153,7 @@ def test_import_label_eval_export_and_back(trip, domain):
 
         # the pose: world -> tool0 through TF at the latest wrench time (the pose's sample times), by hand
         for row, t in enumerate(w_t[k]):
-            p, q = tool_in_world(src["/tf"], int(t))
+            p, q = tool_in_world(src["/tf"], int(t), src["/tf_static"])
             got_p = np.array([col[n][row] for n in ("x_m", "y_m", "z_m")])
             got_q = np.array([col[n][row] for n in ("qx", "qy", "qz", "qw")])
             np.testing.assert_allclose(got_p, p, atol=1e-7, err_msg=name)  # float32 of ~0.5 m
@@ -177,7 +182,7 @@ def test_import_label_eval_export_and_back(trip, domain):
         assert psnr.min() > (20 if raw else 25), (name, psnr.min())
         deviations["psnr"] += psnr.tolist()
 
-        typed = _expected_states(_plan(i), len(image_t))[first:]
+        typed = _expected_states(_plan(i), len(image_t))[first:]  # labelled over every image
         assert [states[s] for s in rows["annotation.state"]] == typed, name
         assert (rows["task_index"] == 0).all()
     print(f"\nround trip, largest deviations from the source: wrench {deviations['wrench']:.1e} N, "

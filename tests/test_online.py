@@ -252,6 +252,16 @@ def test_model_seeds_pool_in_the_summary_and_score_shares_in_the_paired_table():
     assert (r.both, r.neither) == (((share == 1) & (np.array(manual) == 1)).sum(),
                                    ((share == 0) & (np.array(manual) == 0)).sum())
 
+    # two methods with seeds: equal shares strictly between 0 and 1 are ties, in no column
+    state = {0: [1, 0, 0, 0, 1, 0, 1, 1], 1: [1, 1, 0, 0, 1, 1, 0, 1], 2: [1, 1, 1, 0, 0, 0, 1, 1]}
+    rows2 = rows + [{"task": ("usb", "dsub")[k // 4], "seed": 700000 + k, "method": "State", "model_seed": s,
+                     "success": bool(v), "time_s": 10.0} for s, values in state.items() for k, v in enumerate(values)]
+    r = paired(pd.DataFrame(rows2), ["Pred", "State"]).iloc[0]
+    other = np.mean(list(state.values()), axis=0)
+    ties = int(((share == other) & (share > 0) & (share < 1)).sum())
+    assert ties == 4 and (r.only_method, r.only_versus) == ((share > other).sum(), (share < other).sum())
+    assert r.only_method + r.only_versus + r.both + r.neither + ties == r.pairs == 8
+
 
 @pytest.mark.slow
 def test_an_experiment_with_two_model_seeds_end_to_end(estimation_split, tmp_path):
@@ -272,6 +282,11 @@ def test_an_experiment_with_two_model_seeds_end_to_end(estimation_split, tmp_pat
     assert result.exit_code == 0, result.output
     infos = [json.loads((out / "models" / "usb" / name).read_text()) for name in ("Pred-MF.json", "Pred-MF-seed1.json")]
     assert [i["model_seed"] for i in infos] == [0, 1]
+    from nistbench.estimation.base import Estimator
+
+    seeds = [Estimator.load(out / "models" / "usb" / name).get_params()["random_state"]
+             for name in ("Pred-MF.nbm", "Pred-MF-seed1.nbm")]
+    assert seeds == [700000, 700001]
     assert infos[0]["pretrain_runs"] == infos[1]["pretrain_runs"] and infos[0]["key"] != infos[1]["key"]
     trials = pd.read_csv(out / "trials.csv")
     pred = trials[trials["method"] == "Pred-MF"]
@@ -286,3 +301,27 @@ def test_an_experiment_with_two_model_seeds_end_to_end(estimation_split, tmp_pat
     assert own.to_dict() == {0: 1, 1: 1}  # each seed's own trial
     again = CliRunner().invoke(app, [a for a in args if a != "--replay"])
     assert again.exit_code == 0 and "0 trial(s) run, 4 kept" in again.output, again.output
+
+
+def test_a_folder_from_before_model_seeds_rerenders_with_its_counts(tmp_path):
+    """The published closed-loop folder (trials.csv without a model_seed column) re-rendered: one model seed,
+    the same successes per method and task as its trials, and the pairs against Manual as counted by hand."""
+    import shutil
+    from pathlib import Path
+
+    from nistbench.online.report import rerender
+
+    published = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "nist-sim-v1" / "online"
+    folder = tmp_path / "online"
+    shutil.copytree(published, folder)
+    trials = pd.read_csv(folder / "trials.csv")
+    tables = rerender(folder)
+    summary = tables["summary"].set_index(["method", "task"])
+    for (method, task), g in trials.groupby(["method", "task"]):
+        assert summary.at[(method, task), "successes"] == g["success"].sum()
+    assert (summary.xs("mean", level="task")["model_seeds"] == 1).all()
+    pairs = tables["paired"].set_index(["method", "versus"])
+    manual = trials[trials["method"] == "Manual"].set_index(["task", "seed"])["success"]
+    pred = trials[trials["method"] == "Pred"].set_index(["task", "seed"])["success"]
+    assert pairs.at[("Pred", "Manual"), "only_method"] == int((pred & ~manual.reindex(pred.index)).sum())
+

@@ -157,7 +157,8 @@ def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str
         return frame_scores(np.concatenate(y_true), np.concatenate(y_pred))["mean_f1"]
 
     tuned.save(path)
-    info = {"task": task, "method": method, "model_seed": model_seed, "key": key, "pretrain_runs": pre_train, "pretrain_val_runs": pre_val,
+    info = {"task": task, "method": method, "model_seed": model_seed, "key": key,
+            "pretrain_runs": pre_train, "pretrain_val_runs": pre_val,
             "finetune_runs": ft_train, "finetune_val_runs": ft_val, "fit_s": t1 - t0, "finetune_s": t2 - t1,
             "val_mean_f1_pretrained": score(est), "val_mean_f1_finetuned": score(tuned),
             **({"pretrain_trials": added["pre_train"], "finetune_trials": added["ft_train"]}
@@ -304,8 +305,10 @@ def _run_online(config: OnlineConfig, out: str | Path, *, jobs: int = 1, rerun: 
                      key=lambda r: (r["task"], r["method"], r.get("model_seed", 0), r["trial"]))
     decisions = pd.DataFrame([{"run_id": r["run_id"], "task": r["task"], "method": r["method"], **d}
                               for r in results for d in r["decisions"]])
-    trials = pd.DataFrame([{"model_seed": 0, **{k: v for k, v in r.items() if k not in ("decisions", "format")}}
-                           for r in results])
+    trials = pd.DataFrame([{k: v for k, v in r.items() if k not in ("decisions", "format")} for r in results])
+    if "model_seed" not in trials.columns:  # results of trials run before model seeds: the first seed's
+        trials.insert(3, "model_seed", 0)
+    trials["model_seed"] = trials["model_seed"].fillna(0).astype(int)
     trials = trials.sort_values(["task", "method", "model_seed", "trial"]).reset_index(drop=True)
     model_info = [json.loads(Path(m["path"]).with_suffix(".json").read_text()) for m in p.models]
     report.write(p.out, trials, config, model_info, decisions)

@@ -72,8 +72,8 @@ class Plan:
     out: Path
     sim: dict  # the trials' SimConfig as a dict
     base_key: str
-    models: list[dict]  # {task, method, key, path}
-    trials: list[dict]  # {task, method, k, seed, run_id, key, model}
+    models: list[dict]  # {task, method, model_seed, key, path}
+    trials: list[dict]  # {task, method, model_seed, k, seed, run_id, key, model, model_key}
 
 
 def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[str, str],

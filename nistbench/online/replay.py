@@ -11,7 +11,8 @@ closed-loop runs without the consequences of its own; its **own** trials (the es
 first two is the closed loop's runs differing from the dataset's; between the last two, the method's errors
 feeding back.
 
-Per task, learned method and model seed (``OUT/models/<task>/<method>.nbm``, ``<method>-seed<s>.nbm``) and source (``replay``: the Oracle's trials of
+Per task, learned method and model seed (``OUT/models/<task>/<method>.nbm``, ``<method>-seed<s>.nbm``; those of
+the experiment's ``config.json``) and source (``replay``: the Oracle's trials of
 the task; ``own``: the method's): frames, accuracy, mean F1 over the states present, F1 per state; and the
 confusions a state machine acts on: maximal spans of at least ``confirm_frames`` consecutive frames estimated as
 one state while the truth is another, counted per (true, estimated) pair with their frames (the state machine
@@ -85,7 +86,9 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
         raise ReplayError(f"{out} has no Oracle trials to replay; run nistbench online with --methods including "
                           f"oracle")
     ds = Dataset.open(out)
+    seeds = int(config.get("model_seeds", 1))  # the experiment's models: not files left by an earlier setting
     models = sorted((p.parent.name, *parse_model_file(p.stem), p) for p in (out / "models").glob("*/*.nbm"))
+    models = [m for m in models if m[1] in config.get("methods", [m[1]]) and m[2] < seeds]
     if not models:
         raise ReplayError(f"{out} has no trained models (models/<task>/<method>.nbm)")
     if "model_seed" not in trials.columns:  # a folder before model seeds: one each

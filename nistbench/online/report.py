@@ -1,9 +1,10 @@
 """Tables and plots of the closed-loop experiment, from its trials table.
 
-* ``trials.csv``: one row per trial (task, method, trial, seed, success, outcome, time to the end, resets, the
-  hole displacement, wall time);
-* ``summary.csv``: per method and task (and ``mean`` over tasks): successes, trials, success rate with its
-  95% Wilson interval, mean time to success;
+* ``trials.csv``: one row per trial (task, method, model seed, trial, seed, success, outcome, time to the end,
+  resets, the hole displacement, wall time);
+* ``summary.csv``: per method and task (and ``mean`` over tasks): successes, trials (pooled over a method's model
+  seeds), success rate with its 95% Wilson interval, mean time to success; on the ``mean`` row the number of model
+  seeds and the std over them of the mean success;
 * ``failures.csv``: per method, task and failure category, the count;
 * ``decisions.csv``: every switch of every trial (time, from, to, why) with the ground truth at it;
 * ``paired.csv``: every pair of methods on the same trials (seeds): trials only the one succeeded on, only the
@@ -190,11 +191,15 @@ def markdown(summ, fails, pairs, models, config, switches=None) -> str:
                   "Every pair of methods on the same trials (trial k of a task has one seed, so one hole "
                   "displacement, friction and noise, whatever the method): the trials only the method succeeded "
                   "on, only the one it is compared with, both, neither, and the exact two-sided sign test of the "
-                  "discordant trials.", "",
+                  "discordant trials. A method with several model seeds scores a trial by the share of its seeds "
+                  "that succeeded on it: \"only\" is then the higher share, \"both\" and \"neither\" every seed "
+                  "succeeding or failing (equal shares in between are ties, counted in none).", "",
                   markdown_table(pairs.rename(columns={"only_method": "only method", "only_versus": "only versus",
                                                        "sign_test_p": "sign test p"}), ".3f"), ""]
     if models:
+        seeded = any(m.get("model_seed", 0) for m in models)
         table = pd.DataFrame([{"task": m["task"], "method": m["method"],
+                               **({"model seed": m.get("model_seed", 0)} if seeded else {}),
                                "val mean F1 trained": m["val_mean_f1_pretrained"],
                                "val mean F1 fine-tuned": m["val_mean_f1_finetuned"],
                                "fit s": m["fit_s"], "fine-tune s": m["finetune_s"]} for m in models])

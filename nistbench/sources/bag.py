@@ -741,7 +741,8 @@ def cut_run(data: BagData, span: Span) -> BagRun:
     a, b = span.start_ns, span.end_ns
     inside = {"wrench": data.wrench.inside(a, b), "pose": data.pose.inside(a, b), "twist": data.twist.inside(a, b),
               "images": data.images.inside(a, b),
-              "extras": {topic: Extra(e.msgtype, e.definition, e.times.inside(a, b)) for topic, e in data.extras.items()},
+              "extras": {topic: Extra(e.msgtype, e.definition, e.times.inside(a, b))
+                         for topic, e in data.extras.items()},
               "primitives": [(t, p) for t, p in data.primitives if a <= t < b],
               "markers": [(t, v) for t, v in data.markers if a <= t < b]}
     run = BagRun(**{f.name: inside.get(f.name, getattr(data, f.name)) for f in fields(BagData)}, span=span)
