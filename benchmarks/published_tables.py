@@ -44,13 +44,13 @@ def seeds_table(results: Path) -> str:
 
 
 def paired_table(results: Path) -> str:
-    lines = ["| method | kfold accuracy − Pred | kfold mean F1 − Pred | loto accuracy − Pred | loto mean F1 − "
-             "Pred |", "|---|---|---|---|---|"]
-    tables = {p: pd.read_csv(results / p / "paired.csv") for p in ("kfold", "loto")
-              if (results / p / "paired.csv").exists()}
+    tables = {p: pd.read_csv(results / p / "paired.csv") for p in PROTOCOLS if (results / p / "paired.csv").exists()}
+    shown = [p for p in PROTOCOLS if p in tables] if "family" in tables else ["kfold", "loto"]
+    lines = ["| method | " + " | ".join(f"{p} {m} − Pred" for p in shown for m in ("accuracy", "mean F1")) + " |",
+             "|---|" + "---|" * (2 * len(shown))]
     for m in tables["kfold"].method.unique():
         cells = []
-        for p in ("kfold", "loto"):
+        for p in shown:
             for metric in ("accuracy", "mean_f1"):
                 if p not in tables:
                     cells.append("")
@@ -78,7 +78,7 @@ def loto_tasks(results: Path) -> str:
 
 def predicates(results: Path) -> str:
     out = []
-    for p in ("kfold", "loto"):
+    for p in PROTOCOLS:
         if not (results / p / "predicates.csv").exists():
             continue
         df = pd.read_csv(results / p / "predicates.csv")
@@ -125,6 +125,20 @@ def drops(results: Path) -> str:
     return "\n".join(lines)
 
 
+def family_groups(results: Path) -> str:
+    """Under family, per method: accuracy / mean F1 (mean over the group's folds) and the pooled accuracy with its
+    interval, testing on each held-out group (``family/per_group.csv``)."""
+    groups = pd.read_csv(results / "family" / "per_group.csv")
+    order = list(dict.fromkeys(groups["group"]))
+    lines = ["| method | " + " | ".join(f"tested on the {g}s" for g in order) + " |", "|---|" + "---|" * len(order)]
+    for m, g in groups.groupby("method", sort=False):
+        by = g.set_index("group")
+        lines.append(f"| {m} | " + " | ".join(
+            f"{by.at[x, 'accuracy_mean']:.3f} / {by.at[x, 'mean_f1_mean']:.3f} (pooled {by.at[x, 'accuracy_pooled']:.3f} "
+            f"[{by.at[x, 'accuracy_ci_low']:.3f}, {by.at[x, 'accuracy_ci_high']:.3f}])" for x in order) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", type=Path)
@@ -133,7 +147,8 @@ def main() -> None:
                       ("loto per task", loto_tasks), ("predicates (Pred)", predicates),
                       ("efficiency kfold (accuracy / mean F1)", efficiency),
                       ("efficiency loto (accuracy / mean F1)", lambda r: efficiency(r, "loto")),
-                      ("kfold -> loto -> family (accuracy / mean F1, fold means)", drops)):
+                      ("kfold -> loto -> family (accuracy / mean F1, fold means)", drops),
+                      ("family per held-out group", family_groups)):
         try:
             text = fn(args.results)
         except FileNotFoundError as exc:  # a protocol not published for this dataset
