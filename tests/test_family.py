@@ -165,3 +165,41 @@ def test_a_family_folder_rerenders_to_what_eval_wrote(family_bench, rerendered):
     result, produced, original = rerendered(out)
     assert "per_group.csv" in produced and produced == original
     assert list(result["groups"]["group"]) == ["connector", "peg"] * len(METHODS)
+
+
+def test_a_state_only_the_held_out_group_reaches_is_unseen_not_refused(family_bench, tmp_path, domain):
+    """A family split whose connector-testing folds train on no run with the rarest state (those runs moved to
+    validation): the benchmark runs instead of refusing, config.json lists the state for those folds, and every
+    cell of those folds is scored on all of its group's test runs, the unseen state's frames included."""
+    from nistbench.dataset import frames
+
+    ds, root, _, _ = family_bench
+    t = frames(ds)
+    folds = sp.read(root / "labels" / "splits" / ds.name / "family.json")["folds"]
+    held = [f for f in folds if f["group"] == "connector"]
+    runs_with = t.groupby("truth_state", observed=True)["run_id"].agg(lambda r: set(r.astype(str)))
+    # a state some, not all, of every held-out fold's training runs reach: moving those runs leaves training runs
+    usable = [s for s, runs in runs_with.items() if all(0 < len(runs & set(f["train"])) < len(f["train"])
+                                                        for f in held)]
+    if not usable:
+        pytest.skip("no state of this quick dataset is reached by some but not all peg training runs")
+    rare = min(usable, key=lambda s: len(runs_with[s]))
+    with_rare = runs_with[rare]
+    changed = [{**f, "train": [r for r in f["train"] if r not in with_rare],
+                "val": f["val"] + [r for r in f["train"] if r in with_rare]} if f["group"] == "connector" else f
+               for f in folds]
+    path = tmp_path / "family.json"
+    sp.write(path, ds.name, "family", changed, seed=0)
+    out = tmp_path / "out"
+    evaluate(EvalConfig(dataset=str(ds.root), protocol="family", methods=("State-MF",), seeds=1,
+                        labels_root=str(root / "labels"), splits=str(path), params={"State-MF": {"epochs": 3}}),
+             out=out)
+    config = json.loads((out / "config.json").read_text())
+    assert config["missing_training_states"] == {str(f["fold"]): [rare] for f in held}
+    index = domain.state_names.index(rare)
+    cells = list((out / "cells").glob("State-MF__fold*-connector__seed0.json.gz"))
+    assert len(cells) == len(held)
+    for name in cells:
+        runs = read_cell(name)["runs"]
+        assert set(runs) == {r for f in held for r in f["test"]}
+        assert any(index in run["true"] for run in runs.values())  # the unseen state is in the test frames

@@ -150,7 +150,10 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
         sp.check_groups(split, run_tasks, sp.task_families(ds), path=path)
     split["folds"] = subsample_training(split["folds"], run_tasks, config.train_runs)
     table = labelled_frames(ds, config.labels, annotator_root=Path(config.labels_root), progress=progress)
-    missing = _check_folds(table, split["folds"], allow_missing=config.train_runs is not None)
+    # family: a state only one group reaches (nist-sim-v2's pegs never fall) has no training frame when that
+    # group is held out, and that unseen state is part of what the protocol tests
+    missing = _check_folds(table, split["folds"], allow_missing=config.train_runs is not None
+                           or config.protocol == "family")
     backbone = load_backbone(config.backbone)
     _check_pretraining(backbone, config, split["folds"], run_tasks)
     if any("visual" in getattr(REGISTRY[m], "modalities", ()) for m in config.methods):  # image methods only
@@ -200,8 +203,9 @@ def _parameters(method: str, config: EvalConfig) -> dict:
 
 def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool = False) -> dict[int, list[str]]:
     """Every state labelled anywhere in the dataset has training frames in every fold. ``allow_missing`` (a
-    data-efficiency size, where few runs may miss a rare state: part of what the curve measures) returns the
-    missing states per fold instead of refusing."""
+    data-efficiency size, where few runs may miss a rare state, or the family protocol, where a state only the
+    held-out group reaches is unseen: part of what each measures) returns the missing states per fold number
+    instead of refusing."""
     by_run = table.groupby("run_id", observed=True)["label"].agg(lambda s: set(s))
     every = set().union(*by_run.values)
     found = {}
