@@ -150,8 +150,8 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
         sp.check_groups(split, run_tasks, sp.task_families(ds), path=path)
     split["folds"] = subsample_training(split["folds"], run_tasks, config.train_runs)
     table = labelled_frames(ds, config.labels, annotator_root=Path(config.labels_root), progress=progress)
-    # family: a state only one group reaches (nist-sim-v2's pegs never fall) has no training frame when that
-    # group is held out, and that unseen state is part of what the protocol tests
+    # family: a state the training group hardly reaches (1 of nist-sim-v2's 60 peg runs falls) can have no
+    # training frame in a fold, and that unseen state is part of what the protocol tests
     missing = _check_folds(table, split["folds"], allow_missing=config.train_runs is not None
                            or config.protocol == "family")
     backbone = load_backbone(config.backbone)
