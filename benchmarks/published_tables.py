@@ -134,8 +134,9 @@ def family_groups(results: Path) -> str:
     for m, g in groups.groupby("method", sort=False):
         by = g.set_index("group")
         lines.append(f"| {m} | " + " | ".join(
-            f"{by.at[x, 'accuracy_mean']:.3f} / {by.at[x, 'mean_f1_mean']:.3f} (pooled {by.at[x, 'accuracy_pooled']:.3f} "
-            f"[{by.at[x, 'accuracy_ci_low']:.3f}, {by.at[x, 'accuracy_ci_high']:.3f}])" for x in order) + " |")
+            f"{by.at[x, 'accuracy_mean']:.3f} / {by.at[x, 'mean_f1_mean']:.3f} (pooled "
+            f"{by.at[x, 'accuracy_pooled']:.3f} [{by.at[x, 'accuracy_ci_low']:.3f}, {by.at[x, 'accuracy_ci_high']:.3f}])"
+            for x in order) + " |")
     return "\n".join(lines)
 
 
