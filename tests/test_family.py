@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from nistbench.bench import splits as sp
 from nistbench.bench.cells import read_cell
-from nistbench.bench.evaluate import EvalConfig, EvalError, evaluate
+from nistbench.bench.evaluate import EvalConfig, EvalError, evaluate, prepare
 from nistbench.cli import app
 from nistbench.labels import from_truth
 
@@ -58,6 +58,15 @@ def test_family_eval_through_the_cli_tests_each_group_on_all_its_runs(family_ben
     splits = json.loads((out / "splits.json").read_text())
     assert splits["protocol"] == "family" and len(splits["folds"]) == 6
     assert json.loads((out / "config.json").read_text())["protocol"] == "family"
+
+
+def test_a_cells_key_does_not_depend_on_the_other_methods_of_its_run(family_bench):
+    """A run of one method (``eval --methods Manual``) keeps the cells a run of several methods wrote."""
+    ds, root, out, _ = family_bench
+    written = json.loads((out / "config.json").read_text())["keys"]
+    alone = prepare(EvalConfig(dataset=str(ds.root), protocol="family", methods=("Manual",), seeds=1,
+                               labels_root=str(root / "labels"))).keys
+    assert alone == {"Manual": written["Manual"]} and written["Manual"] != written["Pred-MF"]
 
 
 def test_family_tables_per_held_out_group_are_the_cells_scores(family_bench):
@@ -195,7 +204,7 @@ def test_a_state_only_the_held_out_group_reaches_is_unseen_not_refused(family_be
                         labels_root=str(root / "labels"), splits=str(path), params={"State-MF": {"epochs": 3}}),
              out=out)
     config = json.loads((out / "config.json").read_text())
-    assert config["missing_training_states"] == {str(f["fold"]): [rare] for f in held}
+    assert config["missing_training_states"] == {sp.fold_name(f): [rare] for f in held}
     index = domain.state_names.index(rare)
     cells = list((out / "cells").glob("State-MF__fold*-connector__seed0.json.gz"))
     assert len(cells) == len(held)

@@ -167,8 +167,9 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
                 "missing_training_states": missing}
     base = {k: v for k, v in resolved.items() if k not in ("methods", "nistbench", "parameters", "params", "dataset",
                                                           "labels_root", "splits", "splits_file", "seed", "seeds")}
-    base["code"] = _code_digest(config.methods)  # a changed estimator or harness recomputes its cells
-    keys = {m: store.key({**base, "method": m, "parameters": resolved["parameters"][m]}) for m in config.methods}
+    # a changed harness or estimator recomputes that estimator's cells, whatever else the run holds
+    keys = {m: store.key({**base, "code": _code_digest([m]), "method": m, "parameters": resolved["parameters"][m]})
+            for m in config.methods}
     return Prepared(config, table, split["folds"], keys, {**resolved, "keys": keys, "folds": split["folds"]})
 
 
@@ -201,11 +202,12 @@ def _parameters(method: str, config: EvalConfig) -> dict:
     return {k: v for k, v in est.get_params().items() if k != "random_state"}  # the seed is the cell's
 
 
-def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool = False) -> dict[int, list[str]]:
+def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool = False) -> dict[str, list[str]]:
     """Every state labelled anywhere in the dataset has training frames in every fold. ``allow_missing`` (a
     data-efficiency size, where few runs may miss a rare state, or the family protocol, where a state only the
     held-out group reaches is unseen: part of what each measures) returns the missing states per fold number
-    instead of refusing."""
+    instead of refusing, keyed by the fold's name (loto and family number their folds within each held-out
+    task or group)."""
     by_run = table.groupby("run_id", observed=True)["label"].agg(lambda s: set(s))
     every = set().union(*by_run.values)
     found = {}
@@ -213,7 +215,7 @@ def _check_folds(table: pd.DataFrame, folds: list[dict], *, allow_missing: bool 
         have = set().union(*(by_run[r] for r in fold["train"]))
         missing = sorted(every - have)
         if missing and allow_missing:
-            found[fold["fold"]] = missing
+            found[sp.fold_name(fold)] = missing
         elif missing:
             raise EvalError(f"{sp.fold_name(fold)}: state(s) {', '.join(missing)} have no training frame; the "
                             f"learned methods cannot estimate them (record or label more runs, or change the split)")
