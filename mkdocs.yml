@@ -77,7 +77,7 @@ nav:
       - Scaling out on Ray: scale-out.md
   - Reference:
       - Design notes: design.md
-      - Recording format v1: recording-format.md
+      - Recording format v1.1: recording-format.md
       - The simulator: simulator.md
       - "nist-sim-v2: real-world references": simulator-v2-references.md
       - The methods: methods.md

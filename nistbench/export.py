@@ -32,7 +32,8 @@ def with_orientation(table: pd.DataFrame, pose: pd.DataFrame) -> pd.DataFrame:
 def export_parquet(dataset: Dataset, out: Path, *, images: bool = True, progress: bool = False) -> list[Path]:
     """Write ``out/<stream>.parquet`` (all runs, with a ``run_id`` column), ``frames.parquet`` (the frames table
     with the pose's orientation, :func:`with_orientation`) and ``manifest.parquet``. Dict-valued columns
-    (primitive params, camera matrices) become JSON text."""
+    (primitive params, camera matrices) become JSON text; ``tf`` and ``tf_static`` have one row per transform
+    (``Run.transforms``)."""
     if out.exists() and not out.is_dir():
         raise DatasetError("export target exists and is not a folder", path=out)
     parts: dict[str, list[pd.DataFrame]] = {}
@@ -41,7 +42,7 @@ def export_parquet(dataset: Dataset, out: Path, *, images: bool = True, progress
         run = dataset.read(run_id)
         poses[run_id] = run.streams["pose"]
         for stream, df in run.streams.items():
-            df = df.copy()
+            df = run.transforms(stream) if stream in ("tf", "tf_static") else df.copy()  # one row per transform
             if stream == "image" and not images:
                 df = df.drop(columns="data")
             for column in df.columns:

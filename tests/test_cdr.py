@@ -116,3 +116,26 @@ def test_belief_and_decision_match_ros2():
         "header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": ""}, "source": "", "target": "Prepare",
         "reason": "start"})
     assert cdr.decode_decision(ours) == (10**9 + 2, "", "", "Prepare", "start")
+
+
+@pytest.mark.parametrize("frames", [[("board", "end_effector")], [("", "a"), ("end_effector", "ft_sensor"),
+                                                                  ("end_effector", "wrist_camera_optical")], []])
+def test_tf_message_matches_ros2(frames):
+    """TFMessage both ways against mcap-ros2-support, and the one-transform fast path against the general one."""
+    rows = [(T + k, parent, child, 0.1 * k, -0.2, 0.3, 0.0, 0.6, 0.0, 0.8)
+            for k, (parent, child) in enumerate(frames)]
+    data = cdr.encode_tf_message(rows)
+    msg = ros2_decode("tf2_msgs/msg/TFMessage", data)
+    assert [(x.header.stamp.sec * 10**9 + x.header.stamp.nanosec, x.header.frame_id, x.child_frame_id,
+             x.transform.translation.x, x.transform.translation.y, x.transform.translation.z,
+             x.transform.rotation.x, x.transform.rotation.y, x.transform.rotation.z, x.transform.rotation.w)
+            for x in msg.transforms] == rows
+    stamp, parent = (rows[0][0], rows[0][1]) if rows else (0, "")
+    assert cdr.decode_tf_message(data) == (stamp, parent, tuple(rows))
+    back = ros2_encode("tf2_msgs/msg/TFMessage", {"transforms": [
+        {"header": {"stamp": {"sec": r[0] // 10**9, "nanosec": r[0] % 10**9}, "frame_id": r[1]},
+         "child_frame_id": r[2], "transform": {"translation": dict(zip("xyz", r[3:6])),
+                                               "rotation": dict(zip("xyzw", r[6:10]))}} for r in rows]})
+    assert back == data
+    if len(rows) == 1:
+        assert cdr.encode_tf_single(rows[0][0], rows[0][1], rows[0][2], rows[0][3:]) == data

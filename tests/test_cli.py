@@ -43,6 +43,10 @@ def test_record_info_doctor_export(tmp_path):
     assert len(frames) == sum(len(read_run(p).images) for p in runs)
     assert {"x_m", "qx", "qy", "qz", "qw"} <= set(frames.columns)  # position and orientation at each frame
     assert set(wrench["run_id"]) == {p.stem for p in runs}
+    tf = pd.read_parquet(out / "export" / "parquet" / "tf.parquet")  # one row per transform: the poses again
+    pose = pd.read_parquet(out / "export" / "parquet" / "pose.parquet")
+    assert set(tf.child) == {"end_effector"} and len(tf) == len(pose)
+    assert pd.read_parquet(out / "export" / "parquet" / "tf_static.parquet").empty  # scripted runs mount nothing
 
 
 def test_console_script_help():

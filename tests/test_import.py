@@ -356,19 +356,51 @@ def test_topics_the_map_does_not_read_are_copied_unchanged(tmp_path, kind):
     assert yaml.safe_load(line) == {"extras": "all"} and ": /contact_point, /gripper/state, /gripper/width" in line
 
 
-def test_tf_is_copied_when_the_pose_is_a_topic(tmp_path):
+def test_a_tf_lookup_puts_the_sensor_and_the_camera_on_the_runs_end_effector(tmp_path):
+    """The pose is world -> tool0 through the bag's tree: the run's /tf is that pose (world -> end_effector),
+    and its /tf_static the bag's fixed tool0 -> ft_sensor and -> camera_optical, now from end_effector."""
+    bag = write_bag(tmp_path / "b-mcap", "mcap", BagSpec(duration_s=0.3))
+    result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", MAP), "--out", tmp_path / "ds")
+    assert result.exit_code == 0, result.output
+    run = read_run(tmp_path / "ds" / "runs" / "b-mcap.mcap")
+    static = run.transforms("tf_static").set_index("child")
+    assert sorted(static.index) == ["camera_optical", "ft_sensor"] and set(static.parent) == {"end_effector"}
+    for child in static.index:
+        parent, translation, quat = STATIC[child]
+        assert parent == "tool0"
+        assert np.allclose(static.loc[child, ["x_m", "y_m", "z_m"]].astype(float), translation, atol=1e-12)
+        assert np.allclose(static.loc[child, ["qx", "qy", "qz", "qw"]].astype(float), quat, atol=1e-12)
+    tf = run.transforms("tf")
+    cols = ["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]
+    assert set(tf.parent) == {"world"} and set(tf.child) == {"end_effector"}
+    assert np.array_equal(tf[cols].to_numpy(), run.pose[cols].to_numpy())
+    assert "/tf_static from the bag's TF: end_effector -> camera_optical, end_effector -> ft_sensor" in run.info.notes
+
+
+def test_tf_joins_the_runs_tree_when_the_pose_is_a_topic(tmp_path):
+    """No TF lookup reads the bag's tree: its /tf messages join the run's /tf (beside the pose's board ->
+    end_effector) unchanged, and its /tf_static edges are the run's /tf_static, once at the run's start."""
     bag = write_bag(tmp_path / "p.bag", "ros1", BagSpec(duration_s=0.3, pose_topic=True, joint_states=False))
     m = {k: v for k, v in MAP.items() if k != "joint_states"} | {"pose": "/ee_pose"}
     result = _import(bag, "--map", _write_map(tmp_path / "m.yaml", m), "--out", tmp_path / "ds")
     assert result.exit_code == 0, result.output
     run = read_run(tmp_path / "ds" / "runs" / "p.mcap")
-    assert run.extra_topics == {"/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage"}
+    assert run.extra_topics == {}
     src = rosbags_messages(bag)
-    for topic in ("/tf", "/tf_static"):
-        out = _decoded(run.path, topic)
-        assert [t for t, _ in out] == [t for t, _ in src[topic]]  # a TFMessage has no header: the log times
-        for (_, a), (_, b) in zip(out, src[topic]):
-            _assert_same(a, b, topic)
+    out = [(t, d) for t, d in _decoded(run.path, "/tf") if d.transforms[0].child_frame_id != "end_effector"]
+    assert [t for t, _ in out] == [t for t, _ in src["/tf"]]  # a TFMessage has no header: the log times
+    for (_, a), (_, b) in zip(out, src["/tf"]):
+        _assert_same(a, b, "/tf")
+    ours = run.transforms("tf")
+    assert len(ours[ours.child == "end_effector"]) == len(run.pose)
+    ((t0, static),) = _decoded(run.path, "/tf_static")
+    assert t0 == run.info.start_time_ns
+    expected = {x.child_frame_id: x for _, msg in src["/tf_static"] for x in msg.transforms}
+    assert sorted(x.child_frame_id for x in static.transforms) == sorted(expected)
+    for x in static.transforms:
+        y = expected[x.child_frame_id]
+        assert x.header.frame_id == y.header.frame_id
+        _assert_same(x.transform, y.transform, x.child_frame_id)
 
 
 def test_extras_none_a_list_and_a_topic_not_in_the_bag(tmp_path):

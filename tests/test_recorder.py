@@ -160,7 +160,7 @@ def test_stamp_clock_files_are_reproducible(tmp_path):
     assert a == b
 
 
-def test_closed_loop_channels_round_trip_after_the_seven(tmp_path, domain):
+def test_closed_loop_channels_round_trip_after_the_formats_nine(tmp_path, domain):
     from mcap.reader import make_reader
 
     path = tmp_path / "loop.mcap"
@@ -181,7 +181,8 @@ def test_closed_loop_channels_round_trip_after_the_seven(tmp_path, domain):
     with open(path, "rb") as f:
         channels = make_reader(f).get_summary().channels
     topics = [channels[i].topic for i in sorted(channels)]
-    assert topics[7:] == ["/estimator/belief", "/controller/decision"] and sorted(channels)[-1] == 9
+    assert topics[7:] == ["/tf_static", "/tf", "/estimator/belief", "/controller/decision"]
+    assert sorted(channels)[-1] == 11
 
     plain = _minimal(tmp_path / "open.mcap", domain=domain)  # an open-loop recording has neither channel
     with pytest.raises(RecorderError, match="closed-loop recording"):

@@ -4,7 +4,8 @@ No look-ahead: every value in a row comes from samples with log time at or befor
 For each motion/force signal a row holds the latest sample (``<signal>``) and the mean, min and max over the
 frame's interval — the samples after the previous frame up to this one (``<signal>_mean|_min|_max``), so no
 sample is dropped between frames and longer trailing windows are rolling operations over rows of one run.
-``n_samples`` counts the interval's motion/force samples (0: the last value is held).
+``n_samples`` counts the interval's motion/force samples (0: the last value is held). A run that records no twist
+(optional in format v1.1) gets the backward differences of its poses (``nistbench.kinematics``) at their log times.
 
 Columns: ``run_id``, ``task``, ``frame`` (index of the camera frame in its run, also the image index),
 ``t_ns``, ``stamp_ns``, ``t_s`` (seconds since the run's first message), ``action`` and ``primitive_index``
@@ -85,6 +86,18 @@ def _interval_stats(sample_t: np.ndarray, values: np.ndarray, frame_t: np.ndarra
     return {"last": last, "mean": mean, "min": lo, "max": hi, "count": count}
 
 
+def _twist_of(pose: pd.DataFrame) -> pd.DataFrame:
+    """The twist table of a run that records none: backward differences of its poses (``nistbench.kinematics``),
+    at their log times."""
+    from nistbench.kinematics import backward_twist
+
+    kept, twist = backward_twist(pose["t_ns"].to_numpy(np.int64),
+                                 pose[["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]].to_numpy(float))
+    df = pd.DataFrame(twist, columns=list(SIGNALS["twist"]))
+    df.insert(0, "t_ns", pose["t_ns"].to_numpy(np.int64)[kept])
+    return df
+
+
 def run_frames(run: Run, *, labels: pd.DataFrame | None = None) -> pd.DataFrame:
     """The frames table of one run. ``labels``: segments with ``start_ns``, ``end_ns``, ``state``."""
     images = run.images
@@ -109,6 +122,8 @@ def run_frames(run: Run, *, labels: pd.DataFrame | None = None) -> pd.DataFrame:
     counts = []
     for stream, columns in SIGNALS.items():
         df = run.streams[stream]
+        if stream == "twist" and not len(df) and len(run.pose) > 1:  # v1.1: a run may record no twist
+            df = _twist_of(run.pose)
         derived = [name for name, (src, _) in DERIVED.items() if src == stream]
         values = np.column_stack([df[c].to_numpy(float) for c in columns]
                                  + [DERIVED[name][1](df) for name in derived]) if len(df) else \

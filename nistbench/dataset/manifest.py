@@ -55,7 +55,7 @@ def build_manifest(root: str | Path, *, previous: pd.DataFrame | None = None, pr
             rows.append(_row(root, path))
     df = pd.DataFrame(rows, columns=list(MANIFEST_COLUMNS))  # run ids are unique: each is its file's name
     return df.astype({"seed": "Int64", "frames": "int64", "start_time_ns": "int64", "size_bytes": "int64",
-                      "mtime_ns": "int64", "format_version": "int64"})
+                      "mtime_ns": "int64", "format_version": "string"})
 
 
 _OWN_COLUMNS = frozenset({"run_id", "path", "size_bytes", "mtime_ns"})  # what a manifest's reuse relies on

@@ -1,4 +1,4 @@
-"""CDR (little-endian, XCDR1 plain) encoding of the message types of recording format v1.
+"""CDR (little-endian, XCDR1 plain) encoding of the message types of recording format v1.1.
 
 Hand-written for speed: the recorder serializes every sample in the caller's control loop, and mcap-ros2-support's
 dynamic serializer is ~10x slower. Alignment is relative to the end of the 4-byte encapsulation header, as in ROS 2.
@@ -316,6 +316,48 @@ def decode_decision(data: bytes) -> tuple:
     return stamp_ns, frame_id, r.string(), r.string(), r.string()
 
 
+def encode_tf_message(transforms: Sequence[tuple]) -> bytes:
+    """tf2_msgs/TFMessage of transforms ``(stamp_ns, parent, child, x, y, z, qx, qy, qz, qw)`` (m, unit
+    quaternion x y z w: the child frame's pose in the parent frame)."""
+    w = CdrWriter()
+    w.u32(len(transforms))
+    for stamp_ns, parent, child, *values in transforms:
+        w.header(stamp_ns, parent)
+        w.string(child)
+        w.f64s(values)
+    return w.bytes()
+
+
+@lru_cache(maxsize=64)
+def _single_tf_struct(parent: str, child: str) -> struct.Struct:
+    a, b = len(parent.encode()) + 1, len(child.encode()) + 1  # with the NUL
+    end_parent = 16 + a  # count, sec, nanosec, length, chars
+    pad_parent = (-end_parent) % 4
+    end_child = end_parent + pad_parent + 4 + b
+    return struct.Struct(f"<4sIiII{a}s{pad_parent}xI{b}s{(-end_child) % 8}x7d")
+
+
+def encode_tf_single(t_ns: int, parent: str, child: str, values: Sequence[float]) -> bytes:
+    """A tf2_msgs/TFMessage of one transform (the pose's, at every pose sample): ``encode_tf_message`` of
+    ``[(t_ns, parent, child, *values)]``, through a precompiled struct."""
+    sec, nsec = split_stamp(t_ns)
+    a, b = _frame_bytes(parent), _frame_bytes(child)
+    return _single_tf_struct(parent, child).pack(ENCAPSULATION, 1, sec, nsec, len(a), a, len(b), b, *values)
+
+
+def decode_tf_message(data: bytes) -> tuple:
+    """(stamp_ns, parent of the first transform (0, "" without one), transforms) of a tf2_msgs/TFMessage;
+    ``transforms`` is a tuple of ``(stamp_ns, parent, child, x, y, z, qx, qy, qz, qw)``."""
+    r = CdrReader(data)
+    transforms = []
+    for _ in range(r.u32()):
+        stamp_ns, parent = r.header()
+        child = r.string()
+        transforms.append((stamp_ns, parent, child, *r.f64s(7)))
+    first = transforms[0][:2] if transforms else (0, "")
+    return (*first, tuple(transforms))
+
+
 @dataclass(frozen=True)
 class Codec:
     """Decoder of one message type into a row: (stamp_ns, frame_id, *fields); ``columns`` names the fields."""
@@ -338,4 +380,5 @@ DECODERS: dict[str, Codec] = {
     "nistbench_msgs/msg/SymbolicState": Codec(decode_symbolic_state, ("state", "predicates", "measures")),
     "nistbench_msgs/msg/Belief": Codec(decode_belief, ("estimator", "estimate", "probabilities")),
     "nistbench_msgs/msg/Decision": Codec(decode_decision, ("source", "target", "reason")),
+    "tf2_msgs/msg/TFMessage": Codec(decode_tf_message, ("transforms",)),
 }

@@ -19,6 +19,7 @@ import pandas as pd
 
 from nistbench.atomic import atomic_file
 from nistbench.errors import DomainError, FormatError, ImageDecodeError, RecordingError, StreamError
+from nistbench.recording import rosbag2
 from nistbench.recording.reader import Run, decode
 from nistbench.recording.scan import Loss, Problem, Scan, Tolerant, scan_file
 from nistbench.recording.schema import CHANNEL_BY_STREAM, MAX_IMAGE_PIXELS, PROFILE
@@ -140,19 +141,21 @@ class Recovery:
 
 
 def _restore_lost_channels(scan: Scan) -> None:
-    """nistbench registers every v1 channel up front, in format order (ids 1..7, closed-loop runs 8 and 9; schemas
-    likewise): when a damaged first chunk took the channel records with it, and the summary does not repeat them
-    intact (its CRC matches), rebuild them from the format, so the messages of the intact chunks are kept;
-    likewise a v1 channel's schema that was lost or does not match the format's definition."""
+    """nistbench registers every channel of its format up front, in format order (v1: ids 1..7, closed-loop runs
+    8 and 9; v1.1: 1..9, closed-loop runs 10 and 11; schemas likewise): when a damaged first chunk took the
+    channel records with it, and the summary does not repeat them intact (its CRC matches), rebuild them from
+    the format of the file's ``run`` record, so the messages of the intact chunks are kept; likewise a format
+    channel's schema that was lost or does not match the format's definition."""
     from mcap.records import Channel, Schema
 
     from nistbench.recording.schema import (
         CHANNEL_BY_TOPIC,
-        CHANNELS,
         MESSAGE_ENCODING,
         SCHEMA_ENCODING,
+        channels_of,
         matches_definition,
         message_definition,
+        type_hash,
     )
 
     if scan.header is None or not scan.header.library.startswith("nistbench"):
@@ -164,12 +167,16 @@ def _restore_lost_channels(scan: Scan) -> None:
     def schema(schema_id: int, name: str) -> Schema:
         return Schema(id=schema_id, name=name, encoding=SCHEMA_ENCODING, data=message_definition(name).encode())
 
-    for channel_id, spec in enumerate(CHANNELS, start=1):
+    version = _format_version(scan)
+    for channel_id, spec in enumerate(channels_of(version, closed_loop=True), start=1):
         if channel_id in scan.channels or (spec.closed_loop and channel_id not in scan.messages):
-            continue  # every run has the first seven (a recording registers them first); closed-loop ones 8, 9
+            continue  # every run has its format's channels (registered first); closed-loop ones if they have data
         scan.schemas.pop(channel_id, None)
+        metadata = {"offered_qos_profiles": spec.qos}
+        if version != "1":
+            metadata["topic_type_hash"] = type_hash(spec.schema)
         scan.channels[channel_id] = Channel(id=channel_id, topic=spec.topic, message_encoding=MESSAGE_ENCODING,
-                                            schema_id=channel_id, metadata={"offered_qos_profiles": spec.qos})
+                                            schema_id=channel_id, metadata=metadata)
     for channel in scan.channels.values():
         spec = CHANNEL_BY_TOPIC.get(channel.topic)
         have = scan.schemas.get(channel.schema_id)
@@ -178,14 +185,43 @@ def _restore_lost_channels(scan: Scan) -> None:
             scan.schemas[channel.schema_id] = schema(channel.schema_id, spec.schema)
 
 
+def _format_version(scan: Scan) -> str:
+    """The format version of the file's last ``run`` record that parses (a file without one: the current)."""
+    from nistbench.recording.metadata import RunInfo
+    from nistbench.recording.schema import FORMAT_VERSION
+
+    for m in reversed(scan.metadata):
+        if m.name == RunInfo.metadata_name:
+            try:
+                return RunInfo.from_metadata(m.metadata).format_version
+            except FormatError:
+                continue
+    return FORMAT_VERSION
+
+
+def _rosbag2_record(scan: Scan, target: Path, channel_ids: dict[int, int], counts: dict[int, int]) -> dict:
+    """A fresh ``rosbag2`` record of the recovered file: the original's counts what was written, not what was
+    kept."""
+    from nistbench.recording.schema import QOS_VOLATILE
+
+    topics = [rosbag2.Topic(c.topic, scan.schemas[c.schema_id].name if c.schema_id in scan.schemas else "",
+                            c.metadata.get("offered_qos_profiles", QOS_VOLATILE), c.metadata.get("topic_type_hash", ""),
+                            counts.get(cid, 0))
+              for cid, c in sorted(scan.channels.items()) if cid in channel_ids]
+    times = [m.log_time for cid, ms in scan.messages.items() if cid in channel_ids for m in ms]
+    return rosbag2.metadata_record(target.name, topics, min(times, default=0), max(times, default=0))
+
+
 def _valid_metadata(scan: Scan) -> list:
     """The metadata records to keep: a ``run`` or ``task`` record that does not parse (damage the data-section
-    CRC sees but cannot place) is left out, and said so."""
+    CRC sees but cannot place) is left out, and said so; the ``rosbag2`` record is written afresh."""
     from nistbench.recording.metadata import RunInfo, TaskInfo
 
     kinds = {cls.metadata_name: cls for cls in (RunInfo, TaskInfo)}
     kept = []
     for m in scan.metadata:
+        if m.name == rosbag2.METADATA_NAME:
+            continue
         cls = kinds.get(m.name)
         if cls is not None:
             try:
@@ -236,6 +272,7 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
             key=lambda item: item[:3],
         )
         seen = set()  # a duplicated stretch of the file holds the same messages twice: keep them once
+        per_channel: dict[int, int] = {}
         for _, cid, _, m in messages:
             key = (cid, m.sequence, m.log_time, m.publish_time, m.data)
             if key in seen:
@@ -244,6 +281,10 @@ def recover(path: str | Path, out: str | Path | None = None, *, overwrite: bool 
             writer.add_message(channel_ids[cid], m.log_time, m.data, m.publish_time, m.sequence)
             topic = scan.channels[cid].topic
             counts[topic] = counts.get(topic, 0) + 1
+            per_channel[cid] = per_channel.get(cid, 0) + 1
+        if scan.header.library.startswith("nistbench") or any(m.name == rosbag2.METADATA_NAME
+                                                               for m in scan.metadata):
+            writer.add_metadata(rosbag2.METADATA_NAME, _rosbag2_record(scan, target, channel_ids, per_channel))
         stats = scan.statistics if scan.summary_ok else None
         lost_count = None if stats is None else max(0, stats.message_count - sum(counts.values()))
         writer.add_metadata("recovery", {

@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 
 from nistbench import __version__
 from nistbench.errors import FormatError
-from nistbench.recording.schema import FORMAT_VERSION
+from nistbench.recording.schema import FORMAT_VERSION, READABLE_VERSIONS
 
 OUTCOMES = ("success", "failure", "incomplete", "unknown")
 SOURCES = ("sim", "robot", "ros2bag", "scripted")
@@ -68,7 +68,7 @@ class RunInfo(_Record):
     start_time_ns: int = field(default_factory=time.time_ns)
     end_time_ns: int | None = None
     toolkit_version: str = __version__
-    format_version: int = FORMAT_VERSION
+    format_version: str = FORMAT_VERSION  # "1" or "1.1" (a v1 file's JSON 1 reads as "1")
     notes: str = ""
 
     def __post_init__(self) -> None:
@@ -78,10 +78,11 @@ class RunInfo(_Record):
             raise ValueError(f"source must be one of {SOURCES}, got {self.source!r}")
         if self.outcome not in OUTCOMES:
             raise ValueError(f"outcome must be one of {OUTCOMES}, got {self.outcome!r}")
-        if self.format_version != FORMAT_VERSION:
+        object.__setattr__(self, "format_version", str(self.format_version))
+        if self.format_version not in READABLE_VERSIONS:
             raise ValueError(
                 f"recording format v{self.format_version} is not supported by nistbench {__version__} "
-                f"(reads v{FORMAT_VERSION})"
+                f"(reads v{' and v'.join(READABLE_VERSIONS)})"
             )
 
 

@@ -1,4 +1,4 @@
-"""Reading a format-v1 recording into a :class:`Run`: metadata plus one pandas DataFrame per stream.
+"""Reading a format-v1 or v1.1 recording into a :class:`Run`: metadata plus one pandas DataFrame per stream.
 
 Every table has ``t_ns`` (MCAP log time: when the sample was received, int64 ns) and ``stamp_ns`` (header
 stamp: source time, int64 ns), sorted as written, then the message's fields in SI units (names say which).
@@ -35,8 +35,8 @@ from nistbench.recording.schema import (
 @dataclass
 class Run:
     """One recorded run. ``streams`` maps a stream name (``pose``, ``twist``, ``wrench``, ``image``,
-    ``camera_info``, ``primitive``, ``truth``; closed-loop runs also ``belief`` and ``decision``) to its table;
-    absent optional streams are absent keys.
+    ``camera_info``, ``primitive``, ``truth``; v1.1 files also ``tf_static`` and ``tf``; closed-loop runs also
+    ``belief`` and ``decision``) to its table; absent optional streams are absent keys.
     Images stay JPEG in ``streams["image"]["data"]`` until :meth:`image` decodes one."""
 
     path: Path
@@ -83,6 +83,16 @@ class Run:
     def decisions(self) -> pd.DataFrame | None:
         """A closed-loop run's state-machine switches: ``source``, ``target``, ``reason``."""
         return self.streams.get("decision")
+
+    def transforms(self, stream: str = "tf") -> pd.DataFrame:
+        """The transforms of ``/tf`` (``stream="tf"``) or ``/tf_static`` (``"tf_static"``), one row each:
+        ``t_ns`` (the message's log time), ``stamp_ns``, ``parent``, ``child``, ``x_m`` .. ``z_m``, ``qx`` ..
+        ``qw`` (the child frame's pose in the parent frame). Empty for a v1 file, which has no TF tree."""
+        columns = ["t_ns", "stamp_ns", "parent", "child", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"]
+        table = self.streams.get(stream)
+        rows = [] if table is None else [(t, *tr) for t, trs in zip(table["t_ns"], table["transforms"]) for tr in trs]
+        df = pd.DataFrame.from_records(rows, columns=columns)
+        return df.astype({"t_ns": np.int64, "stamp_ns": np.int64, **{c: float for c in columns[4:]}})
 
     @property
     def start_ns(self) -> int:
@@ -296,6 +306,8 @@ def _table(scan: Scan, sink: Strict, stream: str, messages: list) -> pd.DataFram
     for column in ("params", "measures", "probabilities"):
         if column in df and not all(all(map(math.isfinite, d.values())) for d in df[column]):
             sink.report(StreamError, f"non-finite value in {spec.topic} {column}")
+    if "transforms" in df and not all(math.isfinite(v) for trs in df["transforms"] for tr in trs for v in tr[3:]):
+        sink.report(StreamError, f"non-finite value in {spec.topic} transforms")
     if stream == "truth" and len(df):
         # one bool column per predicate and one float column per measure, in the order written
         predicates = pd.DataFrame.from_records(list(df.pop("predicates")), index=df.index)
@@ -371,6 +383,13 @@ def _symbolic_state_size(r: tuple) -> int:
     return _f64s(_u32(_strings(o, r[4])), len(r[4]))
 
 
+def _tf_message_size(transforms) -> int:
+    o = _u32(0)
+    for t in transforms:
+        o = _f64s(_string(_string(o + (-o) % 4 + 8, t[1]), t[2]), 7)
+    return o
+
+
 # The bytes after the encapsulation header of a message whose decoded row is ``r`` (stamp, frame id, *fields).
 _CDR_SIZE = {
     "geometry_msgs/msg/PoseStamped": lambda r: _f64s(_head(r[1]), 7),
@@ -384,6 +403,7 @@ _CDR_SIZE = {
     "nistbench_msgs/msg/Belief": lambda r: _f64s(_u32(_strings(_string(_string(_head(r[1]), r[2]), r[3]), r[4])),
                                                  len(r[4])),
     "nistbench_msgs/msg/Decision": lambda r: _string(_string(_string(_head(r[1]), r[2]), r[3]), r[4]),
+    "tf2_msgs/msg/TFMessage": lambda r: _tf_message_size(r[2]),
 }
 
 

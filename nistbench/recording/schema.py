@@ -1,4 +1,4 @@
-"""Recording format v1: channels, their ROS 2 message types and the text of those types.
+"""Recording format v1.1: channels, their ROS 2 message types and the text of those types.
 
 The message definitions are the ``.msg`` files under ``recordings_schema/msg/`` (the files people read); this
 module loads them, concatenates each type with its dependencies the way rosbag2 does (``ros2msg`` schema
@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = "1.1"  # what the Recorder writes
+READABLE_VERSIONS = ("1", "1.1")  # v1.1 adds channels and records to v1 and changes nothing of v1's
 PROFILE = "ros2"
 MESSAGE_ENCODING = "cdr"
 SCHEMA_ENCODING = "ros2msg"
@@ -62,6 +63,7 @@ class ChannelSpec:
     latched: bool = False
     description: str = ""
     closed_loop: bool = False  # registered only by closed-loop recordings (``Recorder(closed_loop=True)``)
+    since: str = "1"  # the format version that added the channel
 
     @property
     def qos(self) -> str:
@@ -83,7 +85,12 @@ CHANNELS: tuple[ChannelSpec, ...] = (
                 description="active controller primitive and its parameters, written when it changes"),
     ChannelSpec("truth", "/truth/state", "nistbench_msgs/msg/SymbolicState", False,
                 description="ground-truth symbolic state and predicates (simulated runs only)"),
-    # Closed-loop runs (``nistbench online``) add these two, after the seven above (ids 8 and 9).
+    # Format v1.1: the TF tree (ids 8 and 9), so a 3D view places the end-effector, the sensor and the camera.
+    ChannelSpec("tf_static", "/tf_static", "tf2_msgs/msg/TFMessage", False, latched=True, since="1.1",
+                description="the fixed transforms: end_effector -> ft_sensor and -> wrist_camera_optical, once"),
+    ChannelSpec("tf", "/tf", "tf2_msgs/msg/TFMessage", False, since="1.1",
+                description="board -> end_effector, the end-effector pose again as a transform, at each pose"),
+    # Closed-loop runs (``nistbench online``) add these two, after the others (v1.1: ids 10 and 11; v1: 8, 9).
     ChannelSpec("belief", "/estimator/belief", "nistbench_msgs/msg/Belief", False, closed_loop=True,
                 description="the state estimator's belief over the domain's states, at each camera frame"),
     ChannelSpec("decision", "/controller/decision", "nistbench_msgs/msg/Decision", False, closed_loop=True,
@@ -92,10 +99,19 @@ CHANNELS: tuple[ChannelSpec, ...] = (
 CHANNEL_BY_TOPIC = {c.topic: c for c in CHANNELS}
 CHANNEL_BY_STREAM = {c.stream: c for c in CHANNELS}
 
-# Frame ids written in the headers.
+# Frame ids written in the headers and the TF tree.
 BOARD_FRAME = "board"
+EE_FRAME = "end_effector"  # the pose's child frame (v1.1's /tf)
 SENSOR_FRAME = "ft_sensor"
 CAMERA_FRAME = "wrist_camera_optical"
+
+
+def channels_of(version: str, *, closed_loop: bool) -> tuple[ChannelSpec, ...]:
+    """The channels a Recorder of format ``version`` registers, in the order it registers them (channel and
+    schema ids 1, 2, ...): v1's seven, v1.1's TF channels, then a closed-loop recording's two."""
+    if version not in READABLE_VERSIONS:
+        raise ValueError(f"format v{version} is not one of {READABLE_VERSIONS}")
+    return tuple(c for c in CHANNELS if (closed_loop or not c.closed_loop) and (c.since == "1" or version != "1"))
 
 
 def schema_dir() -> Path:
@@ -179,3 +195,23 @@ def matches_definition(type_name: str, data: bytes) -> bool:
     except UnicodeDecodeError:
         return False
     return definition_fields(text) == _expected_fields(type_name)
+
+
+@cache
+def _typestore():
+    """A rosbags type store of the types under ``recordings_schema/msg`` (the format's own text of each)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.EMPTY)
+    types: dict = {}
+    for path in sorted(schema_dir().glob("*/msg/*.msg")):
+        types.update(get_types_from_msg(path.read_text(), f"{path.parent.parent.name}/msg/{path.stem}"))
+    store.register(types)
+    return store
+
+
+@cache
+def type_hash(type_name: str) -> str:
+    """The REP 2011 type description hash (``RIHS01_<sha256 hex>``) of a format type, as ROS 2 (Iron and later)
+    and rosbag2 write it in a channel's ``topic_type_hash``; computed by rosbags from the format's definitions."""
+    return _typestore().hash_rihs01(type_name)

@@ -1,4 +1,4 @@
-"""The Recorder: writes one run as a format-v1 MCAP file from a live control loop, a simulator or a replay.
+"""The Recorder: writes one run as a format-v1.1 MCAP file from a live control loop, a simulator or a replay.
 
 The caller's thread only validates and serializes a sample (a few microseconds) and appends it to a queue; a
 writer thread compresses, writes and flushes. Crash safety: the file is written as ``RUN.mcap.partial`` and
@@ -28,19 +28,23 @@ from mcap.writer import CompressionType, Writer
 
 from nistbench import __version__
 from nistbench.errors import RecorderError
-from nistbench.recording import cdr, jpeg
+from nistbench.recording import cdr, jpeg, rosbag2
 from nistbench.recording.metadata import OUTCOMES, RunInfo, TaskInfo
 from nistbench.recording.schema import (
     BOARD_FRAME,
     CAMERA_FRAME,
     CHANNELS,
+    EE_FRAME,
+    FORMAT_VERSION,
     MAX_IMAGE_PIXELS,
     MESSAGE_ENCODING,
     PROFILE,
     SCHEMA_ENCODING,
     QOS_VOLATILE,
     SENSOR_FRAME,
+    channels_of,
     message_definition,
+    type_hash,
 )
 
 PARTIAL_SUFFIX = ".partial"
@@ -83,6 +87,29 @@ def partial_path(path: str | Path) -> Path:
 
 
 @dataclass(frozen=True)
+class Transform:
+    """A fixed transform of the TF tree: the pose of frame ``child`` in frame ``parent``, translation (m) and
+    unit quaternion (x, y, z, w). A run's are written once, on ``/tf_static``, when recording starts."""
+
+    parent: str
+    child: str
+    translation_m: Sequence[float]
+    rotation_xyzw: Sequence[float]
+
+    def row(self, t_ns: int) -> tuple:
+        values = (*map(float, self.translation_m), *map(float, self.rotation_xyzw))
+        if not self.parent or not self.child or self.parent == self.child:
+            raise RecorderError(f"transform {self.parent!r} -> {self.child!r}: two different, non-empty frames")
+        if len(values) != 7 or not _finite(values):
+            raise RecorderError(f"transform {self.parent} -> {self.child} needs 3 finite translation and 4 "
+                                f"quaternion values, got {list(values)}")
+        if abs(math.hypot(*values[3:]) - 1.0) > 1e-6:
+            raise RecorderError(f"transform {self.parent} -> {self.child}: the rotation is not a unit quaternion "
+                                f"(norm {math.hypot(*values[3:]):.9g})")
+        return (int(t_ns), self.parent, self.child, *values)
+
+
+@dataclass(frozen=True)
 class RecorderStats:
     """Counters of a recording: messages accepted per stream, the most messages that waited for the writer
     thread at once, and how many chunks were flushed to the OS."""
@@ -115,6 +142,11 @@ class Recorder:
     stream (:class:`RecorderError`; a truth sample that does not fit the domain: :class:`DomainError`), and
     raise :class:`RecorderError` if the writer thread has failed. An exception inside ``with Recorder(...)``
     leaves a finished file at ``RUN.mcap.partial``: readable, but never mistaken for a completed run.
+
+    ``static_transforms`` are the fixed transforms of the run's TF tree (:class:`Transform`: e.g. the end-effector
+    to its force/torque sensor and camera), written once on ``/tf_static`` when recording starts; every pose is
+    also written on ``/tf`` as ``frame_id -> end_effector``. The outcome ``run`` is created with is written at
+    close unless :meth:`set_outcome` sets another; the ``rosbag2`` metadata record is written at close.
     """
 
     def __init__(
@@ -132,6 +164,7 @@ class Recorder:
         jpeg_quality: int = 90,
         closed_loop: bool = False,
         extra_channels: Mapping[str, tuple[str, str]] | None = None,
+        static_transforms: Sequence[Transform] = (),
     ) -> None:
         self.path = Path(path)
         if self.path.suffix != ".mcap":
@@ -149,7 +182,7 @@ class Recorder:
         self._wall_minus_mono = time.time_ns() - time.monotonic_ns()
         self._jpeg_quality = int(jpeg_quality)
         self._flush_interval_ns = int(flush_interval_s * 1e9)
-        self._specs = [c for c in CHANNELS if closed_loop or not c.closed_loop]
+        self._specs = list(channels_of(FORMAT_VERSION, closed_loop=closed_loop))
         self._channels = {spec.stream: _Channel() for spec in self._specs}
         self._lock = threading.Lock()
         self._queue: collections.deque = collections.deque()
@@ -157,18 +190,27 @@ class Recorder:
         self._closed = False
         self._error: BaseException | None = None
         self._primitive_index = 0
-        self._outcome: str | None = None
+        self._outcome: str | None = None if run.outcome == "incomplete" else run.outcome  # kept unless set again
         self._notes = run.notes
         self._last_stamp_ns = -(2**63)
+        self._log_span: list[int] = []  # [first, last] log time of any message
+        self._extra_types: dict[str, str] = {}
         self._max_backlog = 0
         self._flushes = 0
         self._frame_size: tuple[int, int] | None = None  # (width, height) of every frame, once one is known
         self._frame_size_from = ""
 
+        rows = [t.row(0) for t in static_transforms]  # refused before anything is written
+        children = [r[2] for r in rows]
+        if len(set(children)) != len(children):
+            raise RecorderError(f"static transforms name a child frame twice: {children}")
+
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self._partial, "wb")
         self._writer = start_writer(self._file, chunk_size=chunk_size)
-        self._writer.add_metadata(RunInfo.metadata_name, run.to_metadata())
+        # the first ``run`` record says incomplete whatever the run says: a file that is never closed was not
+        # finished (the outcome given is written at close)
+        self._writer.add_metadata(RunInfo.metadata_name, replace(run, outcome="incomplete").to_metadata())
         if task is not None:
             self._writer.add_metadata(TaskInfo.metadata_name, task.to_metadata())
         now = run.start_time_ns if self._stamp_clock else time.time_ns()  # stamp clock: no wall time in the file
@@ -179,12 +221,15 @@ class Recorder:
                                         json.dumps(source_config, indent=2, sort_keys=True).encode())
         self._file.flush()
         # Every channel is registered up front, in format order, so channel ids are the same in every file and
-        # recovery can rebuild a channel record that was lost with a damaged chunk. A closed-loop recording adds
-        # the belief and decision channels after the seven of every run (ids 8 and 9).
+        # recovery can rebuild a channel record that was lost with a damaged chunk: v1's seven, the TF tree's two
+        # (ids 8 and 9), then a closed-loop recording's belief and decision channels (10 and 11).
         self._channel_ids = {spec.stream: self._register(spec) for spec in self._specs}
+
         # Extra channels (an imported bag's other topics) follow the format's, in the order given.
         for topic, (schema_name, schema_text) in (extra_channels or {}).items():
             self._add_extra_channel(topic, schema_name, schema_text)
+        if rows:
+            self._put("tf_static", now, cdr.encode_tf_message([(now, *r[1:]) for r in rows]))
         prepare_encoders()  # no lazy import in the writer thread holds back its first flush
         self._thread = threading.Thread(target=self._drain, name=f"nistbench-recorder-{run.run_id}", daemon=True)
         self._thread.start()
@@ -208,12 +253,14 @@ class Recorder:
 
     def pose(self, t_ns: int, position_m: Sequence[float], orientation_xyzw: Sequence[float],
              *, frame_id: str = BOARD_FRAME) -> None:
-        """End-effector pose in the board frame: position (m) and unit quaternion (x, y, z, w)."""
+        """End-effector pose in the board frame: position (m) and unit quaternion (x, y, z, w); written on
+        ``/robot/ee_pose`` and, as the transform ``frame_id -> end_effector``, on ``/tf``."""
         values = (*map(float, position_m), *map(float, orientation_xyzw))
         if len(values) != 7:
             raise RecorderError("pose needs 3 position and 4 quaternion values")
         self._check_finite("pose", values)
         self._put("pose", t_ns, cdr.encode_stamped(t_ns, frame_id, values))
+        self._put("tf", t_ns, cdr.encode_tf_single(int(t_ns), frame_id, EE_FRAME, values))
 
     def twist(self, t_ns: int, linear_mps: Sequence[float], angular_radps: Sequence[float],
               *, frame_id: str = BOARD_FRAME) -> None:
@@ -371,6 +418,7 @@ class Recorder:
         end = self._last_stamp_ns if self._last_stamp_ns > -(2**63) else None
         final = replace(self.run, outcome=self._outcome or "incomplete", end_time_ns=end, notes=self._notes)
         self._writer.add_metadata(RunInfo.metadata_name, final.to_metadata())
+        self._writer.add_metadata(rosbag2.METADATA_NAME, self._rosbag2_record())
         self._writer.finish()
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -408,6 +456,13 @@ class Recorder:
                 self._check_frame_size(stream, frame_size)
             channel.last_stamp_ns = t_ns
             channel.last_log_ns = log_time_ns
+            span = self._log_span
+            if not span:
+                span += [log_time_ns, log_time_ns]
+            elif log_time_ns < span[0]:
+                span[0] = log_time_ns
+            elif log_time_ns > span[1]:
+                span[1] = log_time_ns
             sequence = channel.sequence
             channel.sequence = sequence + 1
             if t_ns > self._last_stamp_ns:
@@ -435,12 +490,23 @@ class Recorder:
         self._channel_ids[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, schema_id,
                                                                  {"offered_qos_profiles": QOS_VOLATILE})
         self._channels[topic] = _Channel()
+        self._extra_types[topic] = schema_name
 
     def _register(self, spec) -> int:
         schema_id = self._writer.register_schema(spec.schema, SCHEMA_ENCODING,
                                                  message_definition(spec.schema).encode())
         return self._writer.register_channel(spec.topic, MESSAGE_ENCODING, schema_id,
-                                             {"offered_qos_profiles": spec.qos})
+                                             {"offered_qos_profiles": spec.qos,
+                                              "topic_type_hash": type_hash(spec.schema)})
+
+    def _rosbag2_record(self) -> dict[str, str]:
+        """The ``rosbag2`` metadata record of the file as closed (every message written)."""
+        topics = [rosbag2.Topic(spec.topic, spec.schema, spec.qos, type_hash(spec.schema),
+                                self._channels[spec.stream].sequence) for spec in self._specs]
+        topics += [rosbag2.Topic(topic, schema, QOS_VOLATILE, "", self._channels[topic].sequence)
+                   for topic, schema in self._extra_types.items()]
+        start, end = self._log_span or (0, 0)
+        return rosbag2.metadata_record(self.path.name, topics, start, end)
 
     def _drain(self) -> None:
         queue, writer = self._queue, self._writer

@@ -16,9 +16,11 @@ import numpy as np
 
 from nistbench import __version__
 from nistbench.domain import Domain, load_domain
-from nistbench.recording import Recorder, RunInfo
+from nistbench.recording import Recorder, RunInfo, Transform
+from nistbench.recording.schema import EE_FRAME
 from nistbench.sim.config import PHYSICS_RATE_HZ, RunSetup, SimConfig, draw_setup
 from nistbench.sim.plant import Plant
+from nistbench.sim.scene import mounted_frames
 from nistbench.sim.policy import Observation, OpenLoopPolicy
 from nistbench.sim.sensors import Camera, ForceTorqueSensor, PoseSensor
 from nistbench.sim.tasks import TaskSpec, task as get_task
@@ -177,9 +179,10 @@ def simulate_run(path: str | Path | None, *, run_id: str, task: str, seed: int,
         source_config = {"source": "sim", "seed": seed, "task": spec.name, "toolkit_version": __version__,
                          "mujoco_version": plant.mujoco.__version__, "config": config.to_dict(),
                          "setup": setup.describe(), **({"closed_loop": closed_loop} if closed_loop else {})}
+        mounted = [Transform(EE_FRAME, child, *pose) for child, pose in mounted_frames(spec).items()]
         recorder = Recorder(path, run=run_info, task=spec.info, domain=domain, source_config=source_config,
                             clock="stamp", overwrite=overwrite, jpeg_quality=config.jpeg_quality,
-                            closed_loop=closed_loop is not None)
+                            closed_loop=closed_loop is not None, static_transforms=mounted)
         if on_recorder is not None:
             on_recorder(recorder)
         recorder.camera_info(T0_NS, width=config.image_px, height=config.image_px, k=plant.camera_matrix())

@@ -211,3 +211,20 @@ def _part_inertia(spec: TaskSpec) -> tuple[float, float, float]:
         return (i, i, m * r * r / 2)
     a, b = spec.part
     return (m * (b * b + h * h) / 12, m * (a * a + h * h) / 12, m * (a * a + b * b) / 12)
+
+
+def mounted_frames(spec: TaskSpec) -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+    """The nominal poses, in the end-effector frame (the tool centre point), of the wrist force/torque sensor
+    (the ``ft`` site at the wrist, axes the end-effector's) and the camera's optical frame (x right, y down, z
+    forward: MuJoCo's camera axes with y and z turned over): name -> (translation (m), quaternion x y z w).
+    They are the calibration a lab would record; nist-sim-v2's per-run extrinsic error is not in them."""
+    from scipy.spatial.transform import Rotation
+
+    x_axis = np.asarray(CAMERA_XYAXES[:3], dtype=float)
+    up = np.asarray(CAMERA_XYAXES[3:], dtype=float)
+    x_axis, up = x_axis / np.linalg.norm(x_axis), up / np.linalg.norm(up)
+    backward = np.cross(x_axis, up)  # MuJoCo's camera looks along its -z
+    optical = np.column_stack([x_axis, -up, -backward])
+    quat = Rotation.from_matrix(optical).as_quat()
+    return {"ft_sensor": ((0.0, 0.0, float(spec.length)), (0.0, 0.0, 0.0, 1.0)),
+            "wrist_camera_optical": (tuple(map(float, CAMERA_POS)), tuple(map(float, quat)))}

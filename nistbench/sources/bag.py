@@ -251,6 +251,7 @@ class BagData:
     origin_ns: int  # the bag's start: its first message's log time (the origin of `runs: {by: time}` ranges)
     damage: Damage | None = None
     skipped: list[str] = field(default_factory=list)  # `extras: all` topics not copied, each with why
+    mounted: list = field(default_factory=list)  # Transforms end_effector -> the wrench's / camera's frames
 
     @property
     def start_ns(self) -> int:
@@ -428,10 +429,13 @@ def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagData:
 
     image_log: list[int] = []
     image_t: list[int] = []
+    image_frames: set[str] = set()
 
     def on_image(msg, log_ns, raw, conn):
         image_log.append(int(log_ns))
         image_t.append(int(log_ns) if msg is None else time_of(msg, log_ns))
+        if msg is not None and len(image_frames) < 2:
+            image_frames.add(msg.header.frame_id)
 
     want(bag_map.image.topic, on_image, decode=use_header)
 
@@ -445,6 +449,17 @@ def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagData:
         want(bag_map.camera_info.topic, on_camera_info)
 
     extras, skipped = _extras(reader, ros2, bag_map, topics, path)
+    statics: dict[str, tuple] = {}  # child -> (parent, translation, rotation) of the bag's /tf_static
+    if "/tf_static" in extras and topics["/tf_static"] == TF_TYPE:  # no lookup reads the tree: it is copied
+        del extras["/tf_static"]  # as the run's own /tf_static, once at its start, whatever its span
+
+        def on_static(msg, log_ns, raw, conn):
+            for tr in msg.transforms:
+                r = tr.transform.rotation
+                statics[tr.child_frame_id.lstrip("/")] = (tr.header.frame_id.lstrip("/"),
+                                                          _vec(tr.transform.translation), (r.x, r.y, r.z, r.w))
+
+        want("/tf_static", on_static)
     extra_times: dict[str, tuple[list[int], list[int]]] = {topic: ([], []) for topic in extras}
     for topic, (msgtype, _) in extras.items():
         stamped = use_header and ros2.has_header(msgtype)
@@ -474,10 +489,13 @@ def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagData:
 
     wrench_s = wrench.samples(6)
     _check_samples("wrench", wrench_s, path)
+    mounted = []
     if isinstance(bag_map.pose, TfLookup):
         pose_s = _tf_pose(tree, bag_map.pose, wrench_s, path)
+        mounted = _mounted(tree, bag_map.pose.child, {*wrench_s.frames, *image_frames} - {""})
     else:
         pose_s = pose.samples(7)
+        mounted = _static_transforms(statics, path)
     _check_samples("pose", pose_s, path)
     if twist is None:
         try:
@@ -507,7 +525,40 @@ def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagData:
     if markers:
         _check_times("runs", bag_map.runs.topic, np.array([t for t, _ in markers], dtype=np.int64), path)
     return BagData(path, kind, wrench_s, pose_s, twist_s, twist is None, bag_map.image.topic, images, camera_info,
-                   camera_size, kept, primitives, markers, use_header, ros2, int(reader.start_time), damage, skipped)
+                   camera_size, kept, primitives, markers, use_header, ros2, int(reader.start_time), damage, skipped,
+                   mounted)
+
+
+def _static_transforms(statics: dict[str, tuple], bag: Path) -> list:
+    """The bag's /tf_static edges as the run's fixed transforms, each rotation normalized (as tf2 does)."""
+    from nistbench.recording import Transform
+
+    out = []
+    for child, (parent, translation, rotation) in sorted(statics.items()):
+        norm = float(np.linalg.norm(rotation))
+        if not np.isfinite(norm) or norm < 1e-9 or not np.all(np.isfinite(translation)):
+            raise BagError(f"/tf_static: the transform {parent} -> {child} is not a pose (translation "
+                           f"{list(translation)}, rotation {list(rotation)})", path=bag)
+        out.append(Transform(parent, child, tuple(translation), tuple(np.asarray(rotation) / norm)))
+    return out
+
+
+def _mounted(tree: TfTree, tool: str, frames: set[str]) -> list:
+    """The fixed transforms from the tool frame (the run's ``end_effector``) to the wrench's and the camera's
+    frames, where the bag's TF tree joins them by static edges alone (a sensor that moves on the tool is not
+    fixed): what the run's ``/tf_static`` says."""
+    from nistbench.recording import Transform
+    from nistbench.recording.schema import EE_FRAME
+
+    out = []
+    known = set(tree.frames)
+    for frame in sorted(frames):
+        if frame == tool or frame not in known or tree.root(frame) != tree.root(tool) \
+                or tree.moving_edges(tool, frame):
+            continue
+        position, quat = tree.lookup(tool, frame, np.zeros(1, dtype=np.int64))
+        out.append(Transform(EE_FRAME, frame, tuple(position[0]), tuple(quat[0])))
+    return out
 
 
 def _extras(reader, ros2: Ros2Copy, bag_map: BagMap, topics: dict[str, str],
@@ -611,19 +662,10 @@ def _tf_pose(tree: TfTree, lookup: TfLookup, wrench: Samples, bag: Path) -> Samp
 def derive_twist(pose: Samples) -> Samples:
     """Backward differences of the pose (module docstring): (N-1, 6) linear m/s and angular rad/s in the pose's
     frame, at the pose's times from the second on (samples at a repeated time are skipped)."""
-    from scipy.spatial.transform import Rotation
+    from nistbench.kinematics import backward_twist
 
-    t = pose.t_ns
-    keep = np.concatenate([[True], np.diff(t) > 0])
-    t, values = t[keep], pose.values[keep]
-    frames = [f for f, k in zip(pose.frames, keep) if k]
-    if len(t) < 2:
-        return Samples(pose.topic, t[:0], np.empty((0, 6)), [])
-    dt = np.diff(t).astype(float)[:, None] / 1e9
-    linear = np.diff(values[:, :3], axis=0) / dt
-    rot = Rotation.from_quat(values[:, 3:7])
-    angular = (rot[1:] * rot[:-1].inv()).as_rotvec() / dt
-    return Samples(pose.topic, t[1:], np.hstack([linear, angular]), frames[1:])
+    kept, twist = backward_twist(pose.t_ns, pose.values)
+    return Samples(pose.topic, pose.t_ns[kept], twist, [pose.frames[k] for k in kept])
 
 
 def _jpeg_of(msg, quality: int, *, topic: str, index: int, t_ns: int, bag: Path) -> tuple[bytes, int]:
@@ -789,10 +831,15 @@ def notes_of(run: BagRun, bag_map: BagMap) -> str:
         parts.append("twist derived from the pose (backward differences)")
     if bag_map.primitive is None:
         parts.append("no primitive")
+    if run.mounted:
+        parts.append(f"/tf_static from the bag's TF: {', '.join(f'{t.parent} -> {t.child}' for t in run.mounted)}")
     if run.images_encoded:
         parts.append(f"{run.images_encoded} image(s) encoded to JPEG")
-    if run.extras:
-        parts.append(f"{len(run.extras)} topic(s) copied as extra channels")
+    merged = [t for t in run.extras if t in TF_TOPICS]
+    if merged:
+        parts.append(f"the bag's {' and '.join(merged)} merged into the run's")
+    if len(run.extras) > len(merged):
+        parts.append(f"{len(run.extras) - len(merged)} topic(s) copied as extra channels")
     if run.skipped:
         parts.append(f"not copied: {', '.join(run.skipped)}")
     if run.damage:
@@ -814,7 +861,9 @@ def write_run(reader, run: BagRun, path: str | Path, *, bag_map: BagMap, domain,
     info = RunInfo(run_id=run_id, task=bag_map.task or run_id_of(run.bag),
                    source="robot" if run.kind == "ros1" else "ros2bag", start_time_ns=run.start_ns,
                    notes=notes_of(run, bag_map))
-    extra_channels = {topic: (e.msgtype, e.definition) for topic, e in run.extras.items()}
+    # the bag's /tf (copied where no lookup reads it) goes into the format's /tf; its /tf_static is in run.mounted
+    merged = {topic: topic.lstrip("/") for topic in run.extras if topic in TF_TOPICS}
+    extra_channels = {topic: (e.msgtype, e.definition) for topic, e in run.extras.items() if topic not in merged}
     events = [(s.t_ns, k) for k, s in enumerate((run.wrench, run.pose, run.twist))]
     events.append((np.array([t for t, _ in run.primitives], dtype=np.int64), 4))
     t_all = np.concatenate([t for t, _ in events])
@@ -829,7 +878,7 @@ def write_run(reader, run: BagRun, path: str | Path, *, bag_map: BagMap, domain,
     try:
         with Recorder(path, run=info, domain=domain, clock="stamp", overwrite=overwrite,
                       jpeg_quality=bag_map.jpeg_quality, source_config=source_config(run, bag_map),
-                      extra_channels=extra_channels or None) as rec:
+                      extra_channels=extra_channels or None, static_transforms=run.mounted) as rec:
             if run.camera_info is not None:
                 rec.write_serialized("camera_info", run.start_ns, run.camera_info)
             w, p, tw = run.wrench.values.tolist(), run.pose.values.tolist(), run.twist.values.tolist()
@@ -867,7 +916,7 @@ def write_run(reader, run: BagRun, path: str | Path, *, bag_map: BagMap, domain,
                     t = _stamp_ns(msg) if stamped[conn.topic] else int(log_ns)
                     if start <= t < end:
                         write_until(t, 5)
-                        rec.write_serialized(conn.topic, t, ros2.cdr(conn.msgtype, raw, msg))
+                        rec.write_serialized(merged.get(conn.topic, conn.topic), t, ros2.cdr(conn.msgtype, raw, msg))
                     continue
                 t = _time_of(msg, log_ns, run.use_header)
                 if not start <= t < end:

@@ -265,6 +265,8 @@ class BagMap:
                     problems.append(f"extras: topic {t} is read by the map; extras copies topics the map does "
                                     "not read")
         for t in self.extra_topics(topics):
+            if t in TF_TOPICS and topics[t] == TF_TYPE:
+                continue  # the bag's TF tree, where no lookup reads it, joins the run's own /tf and /tf_static
             if t in CHANNEL_BY_TOPIC:
                 problems.append(f"extras: topic {t} of the bag is a topic of nistbench's format; leave it out "
                                 "with `extras: [topic, ...]` or `extras: none`")
