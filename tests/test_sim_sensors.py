@@ -162,11 +162,14 @@ def test_a_v2_run_is_deterministic_and_v1_bytes_are_unchanged(tmp_path):
     assert _quick_run(tmp_path, "a", v2, SceneConfig()) == _quick_run(tmp_path, "b", v2, SceneConfig())
     assert _quick_run(tmp_path, "c", v2) != _quick_run(tmp_path, "d", v2, SceneConfig())
     v1 = _quick_run(tmp_path, "v1", None)
-    # the bytes of this v1 run as every earlier nistbench wrote them (a v1 dataset stays reproducible)
+    # the bytes of this nist-sim-v1 run as recording format v1.1 writes them (a v1 dataset stays reproducible)
     assert hashlib.sha256(v1).hexdigest()[:16] == V1_DIGEST
 
 
-V1_DIGEST = "957aab5f33ae7505"  # nistbench 0.1.0, mujoco 4.0.1 (constraints.txt): a pin changes it
+# nistbench 0.1.0, recording format v1.1, mujoco 4.0.1 (constraints.txt): a pin changes it. Format v1 wrote
+# 957aab5f33ae7505: v1.1 adds the TF tree and the rosbag2 record, and the frames table is the same
+# (recordings_schema/README.md, Versioning).
+V1_DIGEST = "cc9d4112ebcfea9f"
 
 
 def test_the_v2_definition_file_is_the_code_default():

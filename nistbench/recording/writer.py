@@ -506,7 +506,8 @@ class Recorder:
         topics += [rosbag2.Topic(topic, schema, QOS_VOLATILE, "", self._channels[topic].sequence)
                    for topic, schema in self._extra_types.items()]
         start, end = self._log_span or (0, 0)
-        return rosbag2.metadata_record(self.path.name, topics, start, end)
+        # the file as a dataset names it (RUN.mcap), so the bytes do not depend on where the file was written
+        return rosbag2.metadata_record(f"{self.run.run_id}.mcap", topics, start, end)
 
     def _drain(self) -> None:
         queue, writer = self._queue, self._writer
