@@ -303,6 +303,9 @@ def verify(tmp: Path, wl: Workload, console: Console) -> dict:
             info["recorder_stats"] = _last_stats
         run = read_run(path)
         got = {s: len(df) for s, df in run.streams.items() if len(df)}
+        if name == "recorder-typed":  # format v1.1: pose() also writes the pose on /tf
+            if got.pop("tf", None) != wl.counts["pose"]:
+                raise SystemExit(f"ERROR: {name} file has no /tf message per pose")
         if got != wl.counts:
             raise SystemExit(f"ERROR: {name} file reads back with {got}, expected {wl.counts}")
         pose_times = [t for stream, t, _, _ in wl.serialized if stream == "pose"]

@@ -120,9 +120,10 @@ class RecorderStats:
 
 
 class _Channel:
-    __slots__ = ("last_log_ns", "last_stamp_ns", "sequence")
+    __slots__ = ("first_log_ns", "last_log_ns", "last_stamp_ns", "sequence")
 
     def __init__(self) -> None:
+        self.first_log_ns = -(2**63)
         self.last_log_ns = -(2**63)
         self.last_stamp_ns = -(2**63)
         self.sequence = 0
@@ -193,7 +194,6 @@ class Recorder:
         self._outcome: str | None = None if run.outcome == "incomplete" else run.outcome  # kept unless set again
         self._notes = run.notes
         self._last_stamp_ns = -(2**63)
-        self._log_span: list[int] = []  # [first, last] log time of any message
         self._extra_types: dict[str, str] = {}
         self._max_backlog = 0
         self._flushes = 0
@@ -456,14 +456,9 @@ class Recorder:
                 self._check_frame_size(stream, frame_size)
             channel.last_stamp_ns = t_ns
             channel.last_log_ns = log_time_ns
-            span = self._log_span
-            if not span:
-                span += [log_time_ns, log_time_ns]
-            elif log_time_ns < span[0]:
-                span[0] = log_time_ns
-            elif log_time_ns > span[1]:
-                span[1] = log_time_ns
             sequence = channel.sequence
+            if not sequence:
+                channel.first_log_ns = log_time_ns
             channel.sequence = sequence + 1
             if t_ns > self._last_stamp_ns:
                 self._last_stamp_ns = t_ns
@@ -505,7 +500,9 @@ class Recorder:
                                 self._channels[spec.stream].sequence) for spec in self._specs]
         topics += [rosbag2.Topic(topic, schema, QOS_VOLATILE, "", self._channels[topic].sequence)
                    for topic, schema in self._extra_types.items()]
-        start, end = self._log_span or (0, 0)
+        used = [c for c in self._channels.values() if c.sequence]  # log times never go back within a channel
+        start = min((c.first_log_ns for c in used), default=0)
+        end = max((c.last_log_ns for c in used), default=0)
         # the file as a dataset names it (RUN.mcap), so the bytes do not depend on where the file was written
         return rosbag2.metadata_record(f"{self.run.run_id}.mcap", topics, start, end)
 
