@@ -200,8 +200,8 @@ def _format_version(scan: Scan) -> str:
 
 
 def _rosbag2_record(scan: Scan, target: Path, channel_ids: dict[int, int], counts: dict[int, int]) -> dict:
-    """A fresh ``rosbag2`` record of the recovered file: the original's counts what was written, not what was
-    kept."""
+    """A fresh ``rosbag2`` record of the recovered file (the original's counted what was written, not what was
+    kept)."""
     from nistbench.recording.schema import QOS_VOLATILE
 
     topics = [rosbag2.Topic(c.topic, scan.schemas[c.schema_id].name if c.schema_id in scan.schemas else "",

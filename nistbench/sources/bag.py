@@ -489,7 +489,6 @@ def read_bag(reader, path: Path, bag_map: BagMap, *, domain) -> BagData:
 
     wrench_s = wrench.samples(6)
     _check_samples("wrench", wrench_s, path)
-    mounted = []
     if isinstance(bag_map.pose, TfLookup):
         pose_s = _tf_pose(tree, bag_map.pose, wrench_s, path)
         mounted = _mounted(tree, bag_map.pose.child, {*wrench_s.frames, *image_frames} - {""})
