@@ -20,15 +20,18 @@ PARENT = textwrap.dedent("""
         import ctypes
         ctypes.CDLL(None).prctl(1, 0, 0, 0, 0)
 
+    def say(line):  # one write(2) of a short line to a pipe is atomic: the processes' lines never interleave
+        os.write(1, (line + chr(10)).encode())
+
     def long_task():
-        print(f"busy {os.getpid()}", flush=True)
+        say(f"busy {os.getpid()}")
         time.sleep(600)
 
     if __name__ == "__main__":
         init = no_deathsig if sys.argv[1] == "watchdog" else None
         with process_pool(2, initializer=init) as pool:
             futures = [pool.submit(long_task) for _ in range(2)]
-            print("parent", os.getpid(), flush=True)
+            say(f"parent {os.getpid()}")
             for f in futures:
                 f.result()
 """)
