@@ -4,6 +4,7 @@ recorded as MCAP runs with belief and decisions, tables and plots, resuming, the
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -303,22 +304,51 @@ def test_an_experiment_with_two_model_seeds_end_to_end(estimation_split, tmp_pat
     assert again.exit_code == 0 and "0 trial(s) run, 4 kept" in again.output, again.output
 
 
-def test_a_folder_from_before_model_seeds_rerenders_with_its_counts(tmp_path):
-    """The published closed-loop folder (trials.csv without a model_seed column) re-rendered: one model seed,
-    the same successes per method and task as its trials, and the pairs against Manual as counted by hand."""
+PUBLISHED = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+
+
+@pytest.mark.parametrize("dataset", ["nist-sim-v1", "nist-sim-v2"])
+def test_the_published_closed_loop_folders_rerender_to_their_own_tables(tmp_path, dataset):
+    """Each published closed-loop folder, re-rendered from its stored trials in a clone: the tables it holds,
+    to the byte (the published numbers are the ones its trials give)."""
     import shutil
-    from pathlib import Path
 
     from nistbench.online.report import rerender
 
-    published = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "nist-sim-v1" / "online"
     folder = tmp_path / "online"
-    shutil.copytree(published, folder)
+    shutil.copytree(PUBLISHED / dataset / "online", folder)
+    rerender(folder)
+    for name in ("summary.md", "summary.csv", "failures.csv", "paired.csv"):
+        assert (folder / name).read_text() == (PUBLISHED / dataset / "online" / name).read_text(), name
+
+
+def test_a_folder_from_before_model_seeds_rerenders_with_its_counts(tmp_path):
+    """A closed-loop folder as written before model seeds (trials.csv and models.json without a model_seed,
+    config.json without model_seeds), made from the published v1 folder's first seed: one model seed, the same
+    successes per method and task as its trials, and the pairs against Manual as counted by hand."""
+    import shutil
+
+    from nistbench.online.report import rerender
+
+    folder = tmp_path / "online"
+    shutil.copytree(PUBLISHED / "nist-sim-v1" / "online", folder)
     trials = pd.read_csv(folder / "trials.csv")
+    trials = trials[trials["model_seed"] == 0].drop(columns="model_seed")
+    trials.to_csv(folder / "trials.csv", index=False)
+    decisions = pd.read_csv(folder / "decisions.csv")
+    decisions[decisions["run_id"].isin(trials["run_id"])].to_csv(folder / "decisions.csv", index=False)
+    models = [{k: v for k, v in m.items() if k != "model_seed"}
+              for m in json.loads((folder / "models.json").read_text()) if m["model_seed"] == 0]
+    (folder / "models.json").write_text(json.dumps(models))
+    config = json.loads((folder / "config.json").read_text())
+    del config["model_seeds"]
+    (folder / "config.json").write_text(json.dumps(config))
+
     tables = rerender(folder)
     summary = tables["summary"].set_index(["method", "task"])
     for (method, task), g in trials.groupby(["method", "task"]):
         assert summary.at[(method, task), "successes"] == g["success"].sum()
+        assert summary.at[(method, task), "trials"] == 20
     assert (summary.xs("mean", level="task")["model_seeds"] == 1).all()
     pairs = tables["paired"].set_index(["method", "versus"])
     manual = trials[trials["method"] == "Manual"].set_index(["task", "seed"])["success"]
