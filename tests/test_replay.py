@@ -86,6 +86,35 @@ def test_each_model_is_scored_on_the_oracles_trials_and_on_its_own(experiment, d
 
 
 @pytest.mark.slow
+def test_the_support_counts_each_sources_frames_per_state_and_primitive(experiment):
+    """support.csv against counts by hand from the recordings: the training dataset's runs, the Oracle's trials
+    and the method's own, each pair's frames and its share of the source's frames."""
+    from collections import Counter
+
+    from nistbench.dataset import Dataset
+    from nistbench.dataset.frames import run_frames
+
+    experiment, _ = experiment
+    support = pd.read_csv(experiment / "support.csv")
+    config = json.loads((experiment / "config.json").read_text())
+    trials = pd.read_csv(experiment / "trials.csv")
+    out, training = Dataset.open(experiment), Dataset.open(config["dataset"])
+    sources = {"dataset": [training.read(r) for r in training.run_ids],
+               "Oracle": [out.read(r) for r in trials[trials.method == "Oracle"]["run_id"]],
+               "Pred-MF": [out.read(r) for r in trials[trials.method == "Pred-MF"]["run_id"]]}
+    assert list(dict.fromkeys(support.source)) == list(sources)
+    for source, runs in sources.items():
+        by_hand = Counter()
+        for run in runs:
+            frames = run_frames(run)
+            by_hand.update(zip(frames["truth_state"], frames["action"]))
+        got = support[support.source == source]
+        assert dict(zip(zip(got.truth, got.action), got.frames)) == dict(by_hand)
+        assert (got.runs == len(runs)).all()
+        assert got.share.to_numpy() == pytest.approx(got.frames.to_numpy() / sum(by_hand.values()))
+
+
+@pytest.mark.slow
 def test_the_cli_prints_both_scores_and_writes_the_tables(experiment):
     out, output = experiment
     assert "Pred-MF" in output and "wrote" in output and "replay_confusions.csv" in output

@@ -18,6 +18,12 @@ confusions a state machine acts on: maximal spans of at least ``confirm_frames``
 one state while the truth is another, counted per (true, estimated) pair with their frames (the state machine
 switches on an estimate held ``confirm_frames`` frames). Written as ``OUT/replay.csv`` and
 ``OUT/replay_confusions.csv``.
+
+Where the closed loop takes the robot, measured against where the training runs went: ``OUT/support.csv``
+counts the frames per (true state, active primitive) of the training dataset's runs (``config.json``'s
+``dataset``), of the Oracle's trials and of each learned method's own trials (every model seed's), with each
+pair's share of its source's frames. A pair the dataset has no frame of is one no model was trained on (Pred
+fits an observation model and counts transitions per (state, action): for it such a pair has neither).
 """
 
 from __future__ import annotations
@@ -65,9 +71,24 @@ def _scores(truth: np.ndarray, estimate: np.ndarray, states: list[str]) -> dict:
             **{f"f1:{state}": s["per_state"][state]["f1"] for state in states if state in present}}
 
 
+def state_action_support(tables: dict[str, list[pd.DataFrame]]) -> pd.DataFrame:
+    """Frames per (true state, active primitive) of each source's frames tables (``truth_state``, ``action``):
+    columns ``source``, ``truth``, ``action``, ``frames``, ``runs`` (the source's runs), ``share`` (of the
+    source's frames), in the order of ``tables`` then by pair."""
+    rows = []
+    for source, frames in tables.items():
+        pairs = pd.concat([f[["truth_state", "action"]] for f in frames]) if frames else pd.DataFrame(
+            columns=["truth_state", "action"])
+        counts = pairs.value_counts().sort_index()
+        for (truth, action), n in counts.items():
+            rows.append({"source": source, "truth": truth, "action": action, "frames": int(n),
+                         "runs": len(frames), "share": n / len(pairs)})
+    return pd.DataFrame(rows, columns=["source", "truth", "action", "frames", "runs", "share"])
+
+
 def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Score every model of the online results folder ``out`` on the Oracle's trials and on its own; write and
-    return (scores, confusions) (see the module docstring)."""
+    return (scores, confusions), and write the state-action support (see the module docstring)."""
     from nistbench.dataset import Dataset
     from nistbench.dataset.frames import run_frames
     from nistbench.estimation.base import Estimator
@@ -86,6 +107,11 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
         raise ReplayError(f"{out} has no Oracle trials to replay; run nistbench online with --methods including "
                           f"oracle")
     ds = Dataset.open(out)
+    try:
+        training = Dataset.open(config["dataset"])
+    except (NistbenchError, OSError, KeyError) as exc:
+        raise ReplayError(f"cannot open the experiment's training dataset {config.get('dataset')!r} (its runs "
+                          f"are the support the trials are compared with): {exc}") from None
     seeds = int(config.get("model_seeds", 1))  # the experiment's models: not files left by an earlier setting
     models = sorted((p.parent.name, *parse_model_file(p.stem), p) for p in (out / "models").glob("*/*.nbm"))
     models = [m for m in models if m[1] in config.get("methods", [m[1]]) and m[2] < seeds]
@@ -95,6 +121,7 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
         trials = trials.assign(model_seed=0)
     rows, confusions = [], []
     frames_of: dict[str, pd.DataFrame] = {}
+    own_frames: dict[str, dict[str, pd.DataFrame]] = {}
     for task, method, model_seed, path in track(models, "replaying trials", total=len(models), enabled=progress):
         model = Estimator.load(path)
         states = list(model.states_)
@@ -111,7 +138,8 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
                     table = frames_of[run_id]
                     t, e = table["truth_state"].to_numpy(), model.predict(table)
                 else:
-                    t = run_frames(run)["truth_state"].to_numpy()
+                    own_frames.setdefault(method, {})[run_id] = frames = run_frames(run)
+                    t = frames["truth_state"].to_numpy()
                     e = run.belief["estimate"].to_numpy()
                 truth.append(t)
                 estimate.append(e)
@@ -129,6 +157,12 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
              .agg(spans=("frames", "size"), frames=("frames", "sum"))
              .sort_values(["task", "method", "model_seed", "source", "spans"],
                           ascending=[True, True, True, True, False]))
+    support = state_action_support({
+        "dataset": [run_frames(training.read(r)) for r in track(training.run_ids, "the training runs' support",
+                                                                  enabled=progress)],
+        ORACLE: [frames_of[r] for r in trials[trials["method"] == ORACLE]["run_id"] if r in frames_of],
+        **{m: list(f.values()) for m, f in own_frames.items()}})
     write_atomic(out / "replay.csv", scores.to_csv(index=False))
     write_atomic(out / "replay_confusions.csv", table.to_csv(index=False))
+    write_atomic(out / "support.csv", support.to_csv(index=False))
     return scores, table
