@@ -307,8 +307,9 @@ def test_an_experiment_with_two_model_seeds_end_to_end(estimation_split, tmp_pat
 PUBLISHED = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 
 
-@pytest.mark.parametrize("dataset", ["nist-sim-v1", "nist-sim-v2"])
-def test_the_published_closed_loop_folders_rerender_to_their_own_tables(tmp_path, dataset):
+@pytest.mark.parametrize("published", ["nist-sim-v1/online", "nist-sim-v1/online-collect",
+                                       "nist-sim-v1/online-with-trials", "nist-sim-v2/online"])
+def test_the_published_closed_loop_folders_rerender_to_their_own_tables(tmp_path, published):
     """Each published closed-loop folder, re-rendered from its stored trials in a clone: the tables it holds,
     to the byte (the published numbers are the ones its trials give)."""
     import shutil
@@ -316,10 +317,10 @@ def test_the_published_closed_loop_folders_rerender_to_their_own_tables(tmp_path
     from nistbench.online.report import rerender
 
     folder = tmp_path / "online"
-    shutil.copytree(PUBLISHED / dataset / "online", folder)
+    shutil.copytree(PUBLISHED / published, folder)
     rerender(folder)
     for name in ("summary.md", "summary.csv", "failures.csv", "paired.csv"):
-        assert (folder / name).read_text() == (PUBLISHED / dataset / "online" / name).read_text(), name
+        assert (folder / name).read_text() == (PUBLISHED / published / name).read_text(), name
 
 
 def test_a_folder_from_before_model_seeds_rerenders_with_its_counts(tmp_path):
