@@ -21,7 +21,7 @@ switches on an estimate held ``confirm_frames`` frames). Written as ``OUT/replay
 
 Where the closed loop takes the robot, measured against where the training runs went: ``OUT/support.csv``
 counts the frames per (true state, active primitive) of the training dataset's runs (``config.json``'s
-``dataset``), of the Oracle's trials and of each learned method's own trials (every model seed's), with each
+``dataset``; not the trials ``--train-trials`` adds), of the Oracle's trials and of each learned method's own trials (every model seed's), with each
 pair's share of its source's frames. A pair the dataset has no frame of is one no model was trained on (Pred
 fits an observation model and counts transitions per (state, action): for it such a pair has neither).
 """
@@ -138,7 +138,8 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
                     table = frames_of[run_id]
                     t, e = table["truth_state"].to_numpy(), model.predict(table)
                 else:
-                    own_frames.setdefault(method, {})[run_id] = frames = run_frames(run)
+                    frames = run_frames(run)
+                    own_frames.setdefault(method, {})[run_id] = frames[["truth_state", "action"]]
                     t = frames["truth_state"].to_numpy()
                     e = run.belief["estimate"].to_numpy()
                 truth.append(t)
