@@ -38,11 +38,19 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="the test scale of `nistbench online --quick`")
+    ap.add_argument("--settings", default=",".join(n.replace(" ", "-") for n, _ in GRID),
+                    help="comma-separated settings of the grid, in its order (default: all)")
     args = ap.parse_args()
     out = Path(args.out)
+    chosen = args.settings.split(",")
+    unknown = sorted(set(chosen) - {n.replace(" ", "-") for n, _ in GRID})
+    if unknown:
+        ap.error(f"unknown setting(s) {', '.join(unknown)}; the grid: "
+                 + ", ".join(n.replace(" ", "-") for n, _ in GRID))
+    grid = [(n, c) for n, c in GRID if n.replace(" ", "-") in chosen]
     rows = []
     first: Path | None = None
-    for name, change in GRID:
+    for name, change in grid:
         folder = out / name.replace(" ", "-")
         if first is not None and (first / "models").is_dir() and not (folder / "models").exists():
             shutil.copytree(first / "models", folder / "models")  # keyed: reused as they are
@@ -61,7 +69,7 @@ def main() -> None:
         print(f"{name}: {result.ran} trials run in {time.perf_counter() - t0:.0f} s")
     table = pd.DataFrame(rows)
     table.to_csv(out / "sensitivity.csv", index=False)
-    wide = table.pivot(index="setting", columns="method", values="success").reindex([n for n, _ in GRID])
+    wide = table.pivot(index="setting", columns="method", values="success").reindex([n for n, _ in grid])
     cells = table.assign(text=lambda t: t.success.map("{:.2f}".format) + " [" + t.ci_low.map("{:.2f}".format)
                          + ", " + t.ci_high.map("{:.2f}".format) + "]")
     text = cells.pivot(index="setting", columns="method", values="text").reindex(wide.index)
