@@ -356,3 +356,25 @@ def test_a_folder_from_before_model_seeds_rerenders_with_its_counts(tmp_path):
     pred = trials[trials["method"] == "Pred"].set_index(["task", "seed"])["success"]
     assert pairs.at[("Pred", "Manual"), "only_method"] == int((pred & ~manual.reindex(pred.index)).sum())
 
+
+
+def test_the_published_sensitivity_grid_is_its_trials():
+    """benchmarks/results/nist-sim-v1/online-sensitivity: each setting's success (sensitivity.csv) is the mean
+    over tasks of its trials' successes, with the Wilson interval of the pooled trials; its trials are on the
+    table's seeds, and the published setting's are the published table's model seed 0 trials."""
+    from nistbench.online.report import wilson
+
+    folder = PUBLISHED / "nist-sim-v1" / "online-sensitivity"
+    grid = pd.read_csv(folder / "sensitivity.csv")
+    table = pd.read_csv(PUBLISHED / "nist-sim-v1" / "online" / "trials.csv")
+    for (setting, method), row in grid.set_index(["setting", "method"]).iterrows():
+        trials = pd.read_csv(folder / setting.replace(" ", "-") / "trials.csv")
+        mine = trials[trials["method"] == method]
+        assert len(mine) == row["trials"] == 60
+        assert row["success"] == pytest.approx(mine.groupby("task")["success"].mean().mean())
+        assert (row["ci_low"], row["ci_high"]) == pytest.approx(wilson(int(mine["success"].sum()), len(mine)))
+        published = table[(table["method"] == method) & (table["model_seed"] == 0)]
+        assert set(zip(mine["task"], mine["seed"])) == set(zip(published["task"], published["seed"]))
+        if setting == "published":
+            assert mine.set_index("run_id")["success"].sort_index().equals(
+                published.set_index("run_id")["success"].sort_index())
