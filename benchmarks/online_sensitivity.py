@@ -27,6 +27,7 @@ from nistbench.online.report import wilson
 DEFAULT = {"confirm_frames": 2, "max_resets": 3, "drop_trigger": False}
 GRID = [("published", {}), ("confirm 1", {"confirm_frames": 1}), ("confirm 4", {"confirm_frames": 4}),
         ("resets 1", {"max_resets": 1}), ("resets 5", {"max_resets": 5}), ("drop trigger", {"drop_trigger": True})]
+NAMES = [name.replace(" ", "-") for name, _ in GRID]  # the settings' folder names, as --settings takes them
 
 
 def main() -> None:
@@ -38,16 +39,15 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="the test scale of `nistbench online --quick`")
-    ap.add_argument("--settings", default=",".join(n.replace(" ", "-") for n, _ in GRID),
+    ap.add_argument("--settings", default=",".join(NAMES),
                     help="comma-separated settings of the grid, in its order (default: all)")
     args = ap.parse_args()
     out = Path(args.out)
     chosen = args.settings.split(",")
-    unknown = sorted(set(chosen) - {n.replace(" ", "-") for n, _ in GRID})
+    unknown = sorted(set(chosen) - set(NAMES))
     if unknown:
-        ap.error(f"unknown setting(s) {', '.join(unknown)}; the grid: "
-                 + ", ".join(n.replace(" ", "-") for n, _ in GRID))
-    grid = [(n, c) for n, c in GRID if n.replace(" ", "-") in chosen]
+        ap.error(f"unknown setting(s) {', '.join(unknown)}; the grid: {', '.join(NAMES)}")
+    grid = [(name, change) for (name, change), folder in zip(GRID, NAMES) if folder in chosen]
     rows = []
     first: Path | None = None
     for name, change in grid:
