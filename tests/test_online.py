@@ -308,7 +308,8 @@ PUBLISHED = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 
 
 @pytest.mark.parametrize("published", ["nist-sim-v1/online", "nist-sim-v1/online-collect",
-                                       "nist-sim-v1/online-with-trials", "nist-sim-v2/online"])
+                                       "nist-sim-v1/online-with-trials", "nist-sim-v2/online",
+                                       "nist-sim-v2/online-oracle-drop-trigger"])
 def test_the_published_closed_loop_folders_rerender_to_their_own_tables(tmp_path, published):
     """Each published closed-loop folder, re-rendered from its stored trials in a clone: the tables it holds,
     to the byte (the published numbers are the ones its trials give)."""
