@@ -45,6 +45,7 @@ class ReplayError(NistbenchError):
 
 
 SOURCES = ("replay", "own")
+SUPPORT_COLUMNS = ("run_id", "truth_state", "action")
 
 
 def held_confusions(truth: np.ndarray, estimate: np.ndarray, min_frames: int) -> list[tuple[str, str, int]]:
@@ -71,18 +72,16 @@ def _scores(truth: np.ndarray, estimate: np.ndarray, states: list[str]) -> dict:
             **{f"f1:{state}": s["per_state"][state]["f1"] for state in states if state in present}}
 
 
-def state_action_support(tables: dict[str, list[pd.DataFrame]]) -> pd.DataFrame:
-    """Frames per (true state, active primitive) of each source's frames tables (``truth_state``, ``action``):
-    columns ``source``, ``truth``, ``action``, ``frames``, ``runs`` (the source's runs), ``share`` (of the
-    source's frames), in the order of ``tables`` then by pair."""
+def state_action_support(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Frames per (true state, active primitive) of each source's frames (``run_id``, ``truth_state``,
+    ``action``): columns ``source``, ``truth``, ``action``, ``frames``, ``runs`` (the source's runs), ``share``
+    (of the source's frames), in the order of ``tables`` then by pair."""
     rows = []
-    for source, frames in tables.items():
-        pairs = pd.concat([f[["truth_state", "action"]] for f in frames]) if frames else pd.DataFrame(
-            columns=["truth_state", "action"])
-        counts = pairs.value_counts().sort_index()
+    for source, table in tables.items():
+        counts = table[["truth_state", "action"]].astype(str).value_counts().sort_index()
         for (truth, action), n in counts.items():
             rows.append({"source": source, "truth": truth, "action": action, "frames": int(n),
-                         "runs": len(frames), "share": n / len(pairs)})
+                         "runs": table["run_id"].nunique(), "share": n / len(table)})
     return pd.DataFrame(rows, columns=["source", "truth", "action", "frames", "runs", "share"])
 
 
@@ -90,6 +89,7 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
     """Score every model of the online results folder ``out`` on the Oracle's trials and on its own; write and
     return (scores, confusions), and write the state-action support (see the module docstring)."""
     from nistbench.dataset import Dataset
+    from nistbench.dataset.frames import frames as frames_table
     from nistbench.dataset.frames import run_frames
     from nistbench.estimation.base import Estimator
     from nistbench.estimation.embeddings import with_embeddings
@@ -121,7 +121,7 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
         trials = trials.assign(model_seed=0)
     rows, confusions = [], []
     frames_of: dict[str, pd.DataFrame] = {}
-    own_frames: dict[str, dict[str, pd.DataFrame]] = {}
+    own_frames: dict[str, list[pd.DataFrame]] = {}
     for task, method, model_seed, path in track(models, "replaying trials", total=len(models), enabled=progress):
         model = Estimator.load(path)
         states = list(model.states_)
@@ -139,7 +139,7 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
                     t, e = table["truth_state"].to_numpy(), model.predict(table)
                 else:
                     frames = run_frames(run)
-                    own_frames.setdefault(method, {})[run_id] = frames[["truth_state", "action"]]
+                    own_frames.setdefault(method, []).append(frames[list(SUPPORT_COLUMNS)])
                     t = frames["truth_state"].to_numpy()
                     e = run.belief["estimate"].to_numpy()
                 truth.append(t)
@@ -158,11 +158,12 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
              .agg(spans=("frames", "size"), frames=("frames", "sum"))
              .sort_values(["task", "method", "model_seed", "source", "spans"],
                           ascending=[True, True, True, True, False]))
+    oracle_runs = [frames_of[r][list(SUPPORT_COLUMNS)] for r in trials[trials["method"] == ORACLE]["run_id"]
+                   if r in frames_of]
+    sources = {ORACLE: oracle_runs, **own_frames}
     support = state_action_support({
-        "dataset": [run_frames(training.read(r)) for r in track(training.run_ids, "the training runs' support",
-                                                                  enabled=progress)],
-        ORACLE: [frames_of[r] for r in trials[trials["method"] == ORACLE]["run_id"] if r in frames_of],
-        **{m: list(f.values()) for m, f in own_frames.items()}})
+        "dataset": frames_table(training, progress=progress)[list(SUPPORT_COLUMNS)],
+        **{source: pd.concat(parts) for source, parts in sources.items() if parts}})
     write_atomic(out / "replay.csv", scores.to_csv(index=False))
     write_atomic(out / "replay_confusions.csv", table.to_csv(index=False))
     write_atomic(out / "support.csv", support.to_csv(index=False))
