@@ -1,4 +1,4 @@
-"""The closed loop's sensitivity to the state machine's own settings (issue 18): the success rate per method
+"""The closed loop's sensitivity to the state machine's own settings: the success rate per method
 with confirm-frames 1/2/4, max-resets 1/3/5 and the search's drop trigger off/on, one setting varied at a time
 around the published values (confirm 2, resets 3, no drop trigger, fixed in advance: docs/online.md).
 
