@@ -21,8 +21,8 @@ switches on an estimate held ``confirm_frames`` frames). Written as ``OUT/replay
 
 Where the closed loop takes the robot, measured against where the training runs went: ``OUT/support.csv``
 counts the frames per (true state, active primitive) of the training dataset's runs (``config.json``'s
-``dataset``; not the trials ``--train-trials`` adds), of the Oracle's trials and of each learned method's own trials (every model seed's), with each
-pair's share of its source's frames. A pair the dataset has no frame of is one no model was trained on (Pred
+``dataset``; not the trials ``--train-trials`` adds), of the Oracle's trials and of each learned method's own
+trials (every model seed's), with each pair's share of its source's frames. A pair the dataset has no frame of is one no model was trained on (Pred
 fits an observation model and counts transitions per (state, action): for it such a pair has neither).
 """
 
@@ -79,9 +79,9 @@ def state_action_support(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
     rows = []
     for source, table in tables.items():
         counts = table[["truth_state", "action"]].astype(str).value_counts().sort_index()
-        for (truth, action), n in counts.items():
-            rows.append({"source": source, "truth": truth, "action": action, "frames": int(n),
-                         "runs": table["run_id"].nunique(), "share": n / len(table)})
+        runs = table["run_id"].nunique()
+        rows += [{"source": source, "truth": truth, "action": action, "frames": int(n), "runs": runs,
+                  "share": n / len(table)} for (truth, action), n in counts.items()]
     return pd.DataFrame(rows, columns=["source", "truth", "action", "frames", "runs", "share"])
 
 
