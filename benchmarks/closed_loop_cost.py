@@ -30,7 +30,7 @@ def main() -> None:
 
     from nistbench.estimation.base import Estimator
     from nistbench.estimation.encoders import torch_threads
-    from nistbench.online.experiment import TRIAL_SEED
+    from nistbench.online.config import TRIAL_SEED
     from nistbench.online.trial import run_trial
     from nistbench.sim.dataset import DEFINITION_FILE, DatasetDefinition, quick
 

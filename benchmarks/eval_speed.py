@@ -55,7 +55,7 @@ def main() -> int:
     if args.worker:
         return worker(Path(args.worker[0]), args.worker[1])
 
-    from nistbench.estimation.base import BENCHMARK_METHODS
+    from nistbench.estimation.registry import BENCHMARK_METHODS
 
     methods = tuple(args.methods.split(",")) if args.methods else BENCHMARK_METHODS
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -68,7 +68,8 @@ def main() -> int:
 
 def compare(work: Path, args, methods: tuple[str, ...], seeds: list[int]) -> int:
     """Both workers' cells of the job in ``work``, timed and compared."""
-    from nistbench.bench.evaluate import EvalConfig, prepare
+    from nistbench.bench.config import EvalConfig
+    from nistbench.bench.evaluate import prepare
 
     t0 = time.perf_counter()
     prep = prepare(EvalConfig(dataset=args.dataset, protocol=args.protocol, methods=methods))
@@ -121,7 +122,7 @@ def worker(work: Path, tag: str) -> int:
 
     import nistbench
     from nistbench.bench import cells
-    from nistbench.bench.evaluate import EvalConfig
+    from nistbench.bench.config import EvalConfig
 
     job = json.loads((work / "job.json").read_text())
     cells.init_worker()

@@ -36,7 +36,7 @@ import time
 import numba
 import numpy as np
 
-from nistbench.estimation.filter import OnlineFilter, forward_filter
+from nistbench.estimation.bayes_filter import OnlineFilter, forward_filter
 
 try:
     import hmmlearn
@@ -51,7 +51,7 @@ FIRST_CALLS = """
 import time
 t0 = time.perf_counter()
 import numpy as np
-from nistbench.estimation.filter import OnlineFilter, forward_filter
+from nistbench.estimation.bayes_filter import OnlineFilter, forward_filter
 t1 = time.perf_counter()
 forward_filter(np.log(np.full(3, 1 / 3)), np.log(np.full((1, 3, 3), 1 / 3)), np.zeros((4, 3)), np.zeros(4, int))
 t2 = time.perf_counter()

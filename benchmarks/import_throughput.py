@@ -1,12 +1,12 @@
 """Throughput of ``nistbench import`` against reading the same bag with rosbags alone.
 
-The bag (written once, before any timing, by rosbags' own writer with ``tests/bagfactory.py``): ``--duration``
+The bag (written once, before any timing, by rosbags' own writer with ``tests/io/bagfactory.py``): ``--duration``
 seconds of a 100 Hz ``WrenchStamped``, /tf at 100 Hz (base_link -> tool0) and /tf_static, 10 Hz 640x480 JPEG
 ``CompressedImage`` frames (noisy synthetic images, quality 85) and one ``CameraInfo``, as a rosbag2 MCAP bag
 (``--kind sqlite3`` or ``ros1`` for the others). Three variants, interleaved in each repeat:
 
   rosbags read   AnyReader over the bag: every message of every topic read and deserialized.
-  import         nistbench.sources.bag.import_bags with the map below into a fresh dataset folder: reading,
+  import         nistbench.io.bag.import_bags with the map below into a fresh dataset folder: reading,
                  checks, the TF lookup at the wrench's times, the derived twist, the Recorder writing the run,
                  and the manifest.
   zstd floor     informative: zstandard.compress (level 3, what the mcap writer does to every chunk of a format
@@ -36,9 +36,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from bagfactory import BagSpec, write_bag
 
+from nistbench.io.bag import import_bags
+from nistbench.io.bagmap import BagMap
 from nistbench.recording import read_run
-from nistbench.sources.bag import import_bags
-from nistbench.sources.bagmap import BagMap
 
 MAP = {"wrench": "/ft_sensor/wrench", "pose": {"tf": {"parent": "world", "child": "tool0"}}, "twist": "derive",
        "image": "/camera/image/compressed", "camera_info": "/camera/camera_info", "primitive": "none"}

@@ -44,9 +44,9 @@ import numpy as np
 
 from nistbench.dataset import Dataset
 from nistbench.domain import load_domain
-from nistbench.labels.labeler import Labeler
+from nistbench.labeler.app import Labeler
+from nistbench.labeler.viewer import Viewer
 from nistbench.labels.labelset import LabelSet
-from nistbench.labels.viewer import Viewer
 
 
 def _wait(pred, timeout=30.0):
@@ -173,8 +173,8 @@ def main_web(args) -> None:
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.keys import Keys
 
-    from nistbench.labels.labeler import label
-    from nistbench.labels.viewer import free_port
+    from nistbench.labeler.app import label
+    from nistbench.labeler.viewer import free_port
 
     ds = Dataset.open(args.dataset)
     m = ds.manifest

@@ -22,11 +22,11 @@ import time
 import numpy as np
 
 from nistbench.bench import splits
-from nistbench.bench.metrics import frame_scores
 from nistbench.dataset import Dataset, frames
 from nistbench.estimation.backbone import load_backbone
-from nistbench.estimation.base import PAPER_METHODS, create
 from nistbench.estimation.embeddings import with_embeddings
+from nistbench.estimation.registry import PAPER_METHODS, create
+from nistbench.metrics import frame_scores
 from nistbench.recording import read_run
 
 

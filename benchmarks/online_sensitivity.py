@@ -21,7 +21,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from nistbench.online.experiment import OnlineConfig, run_online
+from nistbench.online.config import OnlineConfig
+from nistbench.online.experiment import run_online
 from nistbench.online.report import wilson
 
 DEFAULT = {"confirm_frames": 2, "max_resets": 3, "drop_trigger": False}

@@ -66,11 +66,13 @@ def main() -> int:
     import ray
 
     from nistbench.bench import splits as sp
-    from nistbench.bench.evaluate import EvalConfig, evaluate
+    from nistbench.bench.config import EvalConfig
+    from nistbench.bench.evaluate import evaluate
     from nistbench.dataset import Dataset
     from nistbench.executors import Engine, Task, run_tasks
     from nistbench.labels import from_truth
-    from nistbench.online.experiment import OnlineConfig, run_online
+    from nistbench.online.config import OnlineConfig
+    from nistbench.online.experiment import run_online
     from nistbench.sim.dataset import DatasetDefinition, quick, record_dataset
 
     rows, failed = [], False

@@ -29,7 +29,7 @@ from nistbench.sim.config import GraspConfig, SceneConfig, SimConfig
 from nistbench.sim.dataset import SEED_STRIDE
 from nistbench.sim.run import simulate_run
 from nistbench.sim.sensors import SensorsConfig
-from nistbench.sim.tasks import TASKS
+from nistbench.tasks import TASKS
 
 BENCH_SEED = 900_000
 

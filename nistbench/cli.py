@@ -226,7 +226,7 @@ def _record(out_dir, source, definition, tasks, runs_per_task, image_px, image_r
     from nistbench.dataset import Dataset
 
     if source is Source.scripted:
-        from nistbench.sources.scripted import record_dataset
+        from nistbench.sim.scripted import record_dataset
 
         sim_only = {"--definition": definition, "--tasks": tasks, "--runs-per-task": runs_per_task,
                     "--image-px": image_px, "--image-rate": image_rate, "--signal-rate": signal_rate,
@@ -250,7 +250,7 @@ def _record_sim(out_dir, definition_path, tasks, runs_per_task, image_px, image_
 
     from nistbench.dataset import Dataset
     from nistbench.sim import dataset as simds
-    from nistbench.sim.tasks import resolve_tasks
+    from nistbench.tasks import resolve_tasks
 
     d = simds.DatasetDefinition.load(definition_path) if definition_path else simds.DatasetDefinition()
     if quick:
@@ -332,7 +332,7 @@ def _run_info(path: Path) -> None:
 
 def _refuse_foreign(path: Path) -> None:
     """One line, and the import command, for a ROS bag that is not a nistbench run (``info``, ``doctor``)."""
-    from nistbench.sources.bag import foreign_hint
+    from nistbench.io.bag import foreign_hint
 
     hint = foreign_hint(path)
     if hint is not None:
@@ -429,14 +429,14 @@ def export(
     ds = Dataset.open(dataset, progress=True)
     target = out_dir or dataset / "export" / to.value
     if to is ExportFormat.lerobot:
-        from nistbench.export_lerobot import export_lerobot
+        from nistbench.export.lerobot import export_lerobot
 
         r = export_lerobot(ds, target, labels=labels, labels_root=root, progress=True)
         skipped = f"; left out {r.skipped_frames} leading frame(s) without a sample yet" if r.skipped_frames else ""
         out.print(f"wrote {r.path}: {r.episodes} episodes, {r.frames} frames at {r.fps} fps, labels {r.labels} "
                   f"({r.seconds:.1f} s, {r.frames / max(r.seconds, 1e-9):.0f} frames/s){skipped}")
         return
-    from nistbench.export import export_parquet
+    from nistbench.export.parquet import export_parquet
 
     written = export_parquet(ds, target, images=not no_images, progress=True)
     for p in written:
@@ -460,8 +460,8 @@ def import_(
 ) -> None:
     """Import ROS bags as runs of a dataset (one run per bag, or the runs its map cuts from it): the topics the map
     names are read, the others copied. `--suggest-map` prints a map to start from."""
-    from nistbench.sources.bag import import_bags, suggest_map
-    from nistbench.sources.bagmap import BagMap, MapError
+    from nistbench.io.bag import import_bags, suggest_map
+    from nistbench.io.bagmap import BagMap, MapError
 
     if suggest:
         if len(bags) != 1 or map_path is not None or out_dir is not None:
@@ -545,8 +545,9 @@ def fit(
 ) -> None:
     """Fit one method on a labelled dataset (runs split into training and validation) and save it."""
     from nistbench.dataset import Dataset
-    from nistbench.estimation.base import MODEL_SUFFIX, resolve_method
     from nistbench.estimation.fitting import fit_method
+    from nistbench.estimation.persist import MODEL_SUFFIX
+    from nistbench.estimation.registry import resolve_method
 
     ds = Dataset.open(dataset)
     name = resolve_method(method)
@@ -589,7 +590,8 @@ def eval_(
 ) -> None:
     """Train and score every method on every fold of a protocol and seed; write tables, plots and the
     configuration."""
-    from nistbench.bench.evaluate import EvalConfig, default_out, evaluate
+    from nistbench.bench.config import EvalConfig
+    from nistbench.bench.evaluate import default_out, evaluate
     from nistbench.lock import folder_lock
 
     _check_publish(out_dir, publish)
@@ -639,9 +641,10 @@ def efficiency(
     ray_address: Annotated[Optional[str], _RAY_ADDRESS] = None,
 ) -> None:
     """Data-efficiency curves: the benchmark with 1, 2, 4, 8 and all training runs per task in every fold."""
+    from nistbench.bench.config import EvalConfig
     from nistbench.bench.efficiency import CURVE_METHODS, parse_sizes
     from nistbench.bench.efficiency import efficiency as run_efficiency
-    from nistbench.bench.evaluate import EvalConfig, results_root
+    from nistbench.bench.evaluate import results_root
 
     _check_publish(results, publish, flag="--results")
     _on_interrupt("finished cells are kept; run the same command again to resume")
@@ -713,7 +716,8 @@ def online(
     accuracy on trials the Oracle drove against its accuracy on its own (the closed loop's shift); with
     --train-trials, models trained with an earlier experiment's trials too."""
     from nistbench.bench.evaluate import results_root
-    from nistbench.online.experiment import TRIAL_SEED, OnlineConfig, run_online
+    from nistbench.online.config import TRIAL_SEED, OnlineConfig
+    from nistbench.online.experiment import run_online
 
     _check_publish(out_dir, publish)
     names = [m.strip() for m in methods.split(",") if m.strip()]
@@ -843,7 +847,7 @@ def label_(
     """Label runs with keys in the terminal (arrows move the cursor, 1-7 set states, ? for help), shown in the
     Rerun viewer, whose cursor follows; or, with --web, in one browser page. Labels are saved after every
     change (the previous version kept as .bak) and each change is logged in <run>.edits.jsonl."""
-    from nistbench.labels.labeler import label
+    from nistbench.labeler.app import label
 
     _on_interrupt("every change was already saved")
     label(dataset, annotator=annotator, root=root, run=run, prelabel=prelabel, connect=connect,
@@ -1004,8 +1008,8 @@ def labels_review(
     flagged frame and says why it is flagged. With --model the runs start from its labels (as --prelabel)."""
     from nistbench.atomic import write_atomic
     from nistbench.dataset import Dataset
-    from nistbench.labels import review as rv
-    from nistbench.labels.labeler import label
+    from nistbench.labeler import review as rv
+    from nistbench.labeler.app import label
 
     if (model is None) == (annotators is None):
         raise typer.BadParameter("give one of --model (a saved estimator) or --annotators (label sets a,b)")

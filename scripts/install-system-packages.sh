@@ -2,7 +2,7 @@
 # The Debian packages nistbench needs beside pip: headless OpenGL for the simulator's wrist camera (EGL through
 # Mesa, OSMesa as the fallback), and Mesa's software Vulkan driver (lavapipe) so the Rerun viewer of
 # `nistbench label` runs on a machine without a GPU (and headless in CI), and Debian's chromium with its driver
-# (chromedriver), in which tests/test_label_web.py runs the web labeler (`nistbench label --web`) headless.
+# (chromedriver), in which tests/labeler/test_web.py runs the web labeler (`nistbench label --web`) headless.
 # Installs only what is missing; uses sudo when not root. Safe to run repeatedly.
 #
 # When another package manager holds apt's or dpkg's lock (unattended-upgrades on a freshly booted machine), it

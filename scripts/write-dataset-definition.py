@@ -1,6 +1,6 @@
 """Write benchmarks/datasets/nist-sim-v1.yaml, nist-sim-ci.yaml and nist-sim-v2.yaml from the code's defaults (run after changing a
-default on purpose; a changed default changes the dataset, so give it a new name). tests/test_sim_dataset.py and
-tests/test_regression.py check they agree."""
+default on purpose; a changed default changes the dataset, so give it a new name). tests/sim/test_dataset.py and
+tests/bench/test_regression.py check they agree."""
 
 from pathlib import Path
 
@@ -14,7 +14,7 @@ HEADER = """\
 #   nistbench record --definition benchmarks/datasets/nist-sim-v1.yaml --out data/nist-sim-v1 --jobs 2
 # (the same as: nistbench record --source sim --tasks all --runs-per-task 15 --out data/nist-sim-v1).
 # Every setting is spelled out; nistbench/sim/config.py, policy.py and truth.py document each one. Run k of
-# task t has seed `seed + 1000 * index(t) + k`, index in the order of TASKS in nistbench/sim/tasks.py.
+# task t has seed `seed + 1000 * index(t) + k`, index in the order of TASKS in nistbench/tasks.py.
 """
 
 path = Path(__file__).resolve().parents[1] / "benchmarks" / "datasets" / "nist-sim-v1.yaml"

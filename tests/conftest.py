@@ -143,18 +143,18 @@ def estimation_split(tmp_path_factory):
 
 @pytest.fixture
 def package(tmp_path, monkeypatch):
-    """A copy of the nistbench package that the code digests (``nistbench.store``) read instead of the installed
+    """A copy of the nistbench package that the code digests (``nistbench.cache``) read instead of the installed
     one, for tests that edit its sources."""
     import shutil
 
-    from nistbench import store
+    from nistbench import cache
 
     copy = tmp_path / "nistbench"
-    shutil.copytree(store.PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    monkeypatch.setattr(store, "PACKAGE", copy)
-    store._imports.cache_clear()
+    shutil.copytree(cache.PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(cache, "PACKAGE", copy)
+    cache._imports.cache_clear()
     yield copy
-    store._imports.cache_clear()
+    cache._imports.cache_clear()
 
 
 @pytest.fixture

@@ -3,12 +3,13 @@ unless CI_MAY_SKIP lists it with a reason; without NISTBENCH_CI a skip is only a
 
 from __future__ import annotations
 
-import conftest
 import pytest
+
+from tests import conftest
 
 pytest_plugins = ["pytester"]
 
-# Like tests/test_labeler.py: a module-scoped fixture skips when its resource is missing.
+# Like tests/labeler/test_app.py: a module-scoped fixture skips when its resource is missing.
 ALL_SKIP = """
 import pytest
 
@@ -107,4 +108,6 @@ def test_no_tests_collected_is_not_success(pytester, monkeypatch):
 
 def test_the_allow_list_gives_a_reason_for_every_module():
     for module, reason in conftest.CI_MAY_SKIP.items():
-        assert module.startswith("tests/test_") and module.endswith(".py") and reason.strip(), module
+        name = module.rpartition("/")[2]
+        assert module.startswith("tests/") and name.startswith("test_") and name.endswith(".py") and reason.strip(), \
+            module

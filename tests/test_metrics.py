@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import accuracy_score, f1_score
 
-from nistbench.bench.metrics import (
+from nistbench.metrics import (
     bootstrap_resamples,
     confusion_counts,
     frame_scores,
@@ -108,7 +108,7 @@ def test_percentile_interval_and_paired_p_value_by_hand():
 
 
 def test_expected_calibration_error_by_hand_and_against_an_independent_binning():
-    from nistbench.bench.metrics import calibration
+    from nistbench.metrics import calibration
 
     # bins of width 0.5: (0, 0.5] holds 0.2 and 0.4 (1 of 2 right), (0.5, 1] holds 0.9 x 2 (2 of 2 right)
     c = calibration([0.2, 0.4, 0.9, 0.9], [True, False, True, True], n_bins=2)

@@ -152,7 +152,7 @@ def _descendants(pid: int) -> list[int]:
 def test_a_signal_to_label_closes_its_viewer(make_run, tmp_path, sig, code):
     """SIGTERM and SIGHUP: the labeler ends its viewer and exits 128 + the signal; kill -9: the kernel ends the
     viewer (its parent-death signal), which the labeler starts as its own child, not a launcher's."""
-    from nistbench.labels.viewer import Viewer, ViewerUnavailable
+    from nistbench.labeler.viewer import Viewer, ViewerUnavailable
 
     try:  # the same check as the labeler tests: a machine without a headless viewer skips
         Viewer.spawn(headless=True).close()

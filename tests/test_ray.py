@@ -21,7 +21,8 @@ import pytest
 import ray
 
 from nistbench.bench import splits as sp
-from nistbench.bench.evaluate import EvalConfig, evaluate
+from nistbench.bench.config import EvalConfig
+from nistbench.bench.evaluate import evaluate
 from nistbench.executors import Engine, ExecutorError, Task, run_tasks
 from nistbench.labels import from_truth
 
@@ -99,7 +100,8 @@ def test_record_on_ray_writes_the_same_bytes(tmp_path):
 
 
 def test_online_on_ray_gives_the_same_trials(bench, tmp_path):
-    from nistbench.online.experiment import OnlineConfig, run_online
+    from nistbench.online.config import OnlineConfig
+    from nistbench.online.experiment import run_online
 
     ds, root = bench
     config = OnlineConfig(dataset=str(ds.root), tasks=("usb",), trials=2, methods=("Manual", "Pred-MF"),

@@ -2,7 +2,7 @@
 #   nistbench record --definition benchmarks/datasets/nist-sim-v1.yaml --out data/nist-sim-v1 --jobs 2
 # (the same as: nistbench record --source sim --tasks all --runs-per-task 15 --out data/nist-sim-v1).
 # Every setting is spelled out; nistbench/sim/config.py, policy.py and truth.py document each one. Run k of
-# task t has seed `seed + 1000 * index(t) + k`, index in the order of TASKS in nistbench/sim/tasks.py.
+# task t has seed `seed + 1000 * index(t) + k`, index in the order of TASKS in nistbench/tasks.py.
 name: nist-sim-v1
 description: NIST ATB1 insertions by the open-loop policy, simulated with the nist-sim-v1
   settings.

@@ -4,7 +4,7 @@ file (gzipped JSON named ``<method>__fold<k>[-<held-out task or group>]__seed<s>
 A cell holds its ``key`` (``plan.cell_key``: everything its result depends on, including the digest of this
 module's code and the method's), so a rerun keeps a finished cell whose key is unchanged and redoes the rest. The
 unit of work is a fold (``run_fold``): one process fits the fold's cells one after the other, so the parts the
-methods share (features, predicate classifiers) are computed once (``nistbench.store.Memo``). The harness
+methods share (features, predicate classifiers) are computed once (``nistbench.cache.Memo``). The harness
 (``plan`` and ``evaluate``) plans and schedules cells; the report reads them.
 """
 
@@ -23,7 +23,7 @@ from nistbench.atomic import write_atomic
 from nistbench.errors import EvalError
 
 if TYPE_CHECKING:
-    from nistbench.bench.evaluate import EvalConfig
+    from nistbench.bench.config import EvalConfig
 
 
 def fold_label(fold: dict) -> str:
@@ -96,7 +96,7 @@ def run_cell(table: pd.DataFrame, method: str, fold: dict, config: EvalConfig, s
     classifiers their binary outputs (``predicates``, 1 where the logit is positive). ``frames``: the fold's
     ``fold_frames(table, fold)``, when the caller has them (estimators read their frames, never change them)."""
     from nistbench.domain import load_domain
-    from nistbench.estimation.base import create
+    from nistbench.estimation.registry import create
 
     seed = config.seed if seed is None else seed
     est = create(method, **constructor(method, config, seed))

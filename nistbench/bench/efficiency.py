@@ -19,7 +19,8 @@ import numpy as np
 import pandas as pd
 
 from nistbench.atomic import write_atomic
-from nistbench.bench.evaluate import EvalConfig, EvalError, default_out, evaluate
+from nistbench.bench.config import EvalConfig
+from nistbench.bench.evaluate import EvalError, default_out, evaluate
 
 CURVE_METHODS = ("Pred", "State", "Filter", "Pred-MF", "State-MF", "Pred-Image", "State-Image")
 SIZES = (1, 2, 4, 8, None)  # None: every training run (the protocol's own results)

@@ -19,64 +19,22 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from nistbench import __version__, store
+from nistbench import __version__, cache
 from nistbench.atomic import write_atomic
 from nistbench.bench import plan
 from nistbench.bench import splits as sp
 from nistbench.bench.cells import constructor, init_worker, run_fold, save_table, stored_key
-from nistbench.errors import EvalError, NistbenchError
+from nistbench.bench.config import EvalConfig
+from nistbench.errors import EvalError
 from nistbench.executors import Engine, Shared, Task, run_tasks
 
 FORMAT = "nistbench-eval/1"
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    dataset: str
-    protocol: str
-    methods: tuple[str, ...] = ()
-    labels: str = "truth"
-    labels_root: str = "labels"
-    splits: str | None = None  # default labels/splits/<dataset>/<protocol>.json
-    backbone: str = "imagenet-mobilenetv2"  # the paper's choice: pretrained on ImageNet, no task's images
-    views: int = 2  # augmented image views for the learned baselines' training
-    seed: int = 0  # the first training seed (random_state); seeds seed .. seed + seeds - 1
-    seeds: int = 3  # training seeds per (method, fold)
-    train_runs: int | None = None  # training runs kept per task in each fold (data efficiency); None: all
-    params: dict = field(default_factory=dict)  # method name -> constructor parameters (e.g. epochs)
-
-    def __post_init__(self) -> None:
-        from nistbench.estimation.base import BENCHMARK_METHODS, resolve_method
-
-        if not isinstance(self.seeds, int) or self.seeds < 1:
-            raise EvalError(f"seeds must be a whole number of at least 1, got {self.seeds!r}")
-        if self.train_runs is not None and (not isinstance(self.train_runs, int) or self.train_runs < 1):
-            raise EvalError(f"training runs per task must be a whole number of at least 1, got {self.train_runs!r}")
-        if self.protocol not in sp.PROTOCOLS:
-            raise EvalError(f"unknown protocol {self.protocol!r}; protocols are {', '.join(sp.PROTOCOLS)}")
-        try:
-            methods = tuple(resolve_method(m) for m in (self.methods or BENCHMARK_METHODS))
-        except NistbenchError as exc:
-            raise EvalError(str(exc)) from None
-        object.__setattr__(self, "methods", tuple(dict.fromkeys(methods)))
-
-    @property
-    def seed_values(self) -> range:
-        return range(self.seed, self.seed + self.seeds)
-
-    @property
-    def dataset_name(self) -> str:
-        return Path(self.dataset).resolve().name
-
-    def splits_path(self) -> Path:
-        return Path(self.splits) if self.splits else Path(self.labels_root) / "splits" / self.dataset_name / \
-            f"{self.protocol}.json"
 
 
 RESULTS = Path("results")  # a user's results, relative to the working directory (ignored by git)
@@ -132,9 +90,9 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
     """Check the dataset, labels and splits, and build the frames table every cell reads."""
     from nistbench.dataset import Dataset
     from nistbench.estimation.backbone import load_backbone
-    from nistbench.estimation.base import REGISTRY
     from nistbench.estimation.embeddings import with_embeddings
     from nistbench.estimation.fitting import labelled_frames
+    from nistbench.estimation.registry import REGISTRY
 
     ds = Dataset.open(config.dataset)
     path = config.splits_path()
@@ -162,13 +120,13 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
     resolved = {"format": FORMAT, "nistbench": __version__, **asdict(config), "methods": list(config.methods),
                 "dataset_name": ds.name, "splits_file": str(path), "backbone_fingerprint": backbone.fingerprint,
                 "runs": {r: c for r, c in zip(ds.manifest["run_id"], ds.manifest["content_key"])},
-                "labels_digest": store.key(table[["run_id", "frame", "label"]].astype(str)),
+                "labels_digest": cache.key(table[["run_id", "frame", "label"]].astype(str)),
                 "parameters": {m: _parameters(m, config) for m in config.methods},
                 "missing_training_states": missing}
     base = {k: v for k, v in resolved.items() if k not in ("methods", "nistbench", "parameters", "params", "dataset",
                                                           "labels_root", "splits", "splits_file", "seed", "seeds")}
     # a changed harness or estimator recomputes that estimator's cells, whatever else the run holds
-    keys = {m: store.key({**base, "code": _code_digest([m]), "method": m, "parameters": resolved["parameters"][m]})
+    keys = {m: cache.key({**base, "code": _code_digest([m]), "method": m, "parameters": resolved["parameters"][m]})
             for m in config.methods}
     return Prepared(config, table, split["folds"], keys, {**resolved, "keys": keys, "folds": split["folds"]})
 
@@ -189,14 +147,14 @@ def _check_pretraining(backbone, config: EvalConfig, folds: list[dict], run_task
 def _code_digest(methods) -> str:
     """The digest of the code a cell's result depends on: the harness and the methods' estimators (with
     everything they import: features, the frames table, the domain)."""
-    from nistbench.estimation.base import REGISTRY, resolve_method
+    from nistbench.estimation.registry import REGISTRY, resolve_method
 
     estimators = sorted({REGISTRY[resolve_method(m)].__module__ for m in methods})
-    return store.code_digest("nistbench.bench.cells", *estimators)
+    return cache.code_digest("nistbench.bench.cells", *estimators)
 
 
 def _parameters(method: str, config: EvalConfig) -> dict:
-    from nistbench.estimation.base import create
+    from nistbench.estimation.registry import create
 
     est = create(method, **constructor(method, config, config.seed))
     return {k: v for k, v in est.get_params().items() if k != "random_state"}  # the seed is the cell's

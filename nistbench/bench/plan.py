@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from nistbench import store
+from nistbench import cache
 from nistbench.bench.cells import cell_name, fold_label
 
 
@@ -34,7 +34,7 @@ class PlannedCell:
 
 def cell_key(method_key: str, fold: dict, seed: int) -> str:
     """The key of one cell: its method's configuration key, the fold's run ids and the training seed."""
-    return store.key(method_key, fold, seed)
+    return cache.key(method_key, fold, seed)
 
 
 def plan_cells(folds: Sequence[dict], methods: Sequence[str], seeds: Sequence[int],

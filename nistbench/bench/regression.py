@@ -42,7 +42,8 @@ class Comparison:
 
 def _benchmark(work: Path, jobs: int, progress: bool, log) -> Path:
     """Record (or resume) nist-sim-ci, label it from its ground truth, run kfold on every method."""
-    from nistbench.bench.evaluate import EvalConfig, evaluate
+    from nistbench.bench.config import EvalConfig
+    from nistbench.bench.evaluate import evaluate
     from nistbench.dataset import Dataset
     from nistbench.labels import from_truth
     from nistbench.sim.dataset import record_dataset

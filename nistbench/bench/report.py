@@ -43,7 +43,9 @@ import pandas as pd
 
 from nistbench.atomic import write_atomic
 from nistbench.bench.cells import read_cell
-from nistbench.bench.metrics import (
+from nistbench.bench.render import markdown_table, save_figure
+from nistbench.errors import EvalError
+from nistbench.metrics import (
     bootstrap_resamples,
     calibration,
     confusion_counts,
@@ -54,8 +56,6 @@ from nistbench.bench.metrics import (
     pooled_scores,
     transition_latencies,
 )
-from nistbench.bench.render import markdown_table, save_figure
-from nistbench.errors import EvalError
 
 METRICS = ("accuracy", "mean_f1", "latency_s", "missed", "nll", "ece")
 LABELS = {"accuracy": "accuracy", "mean_f1": "mean F1", "latency_s": "latency s", "missed": "missed",

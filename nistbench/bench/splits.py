@@ -16,7 +16,7 @@ ids per fold and role, with the seed that made them.
 
 A task's family is the ``family`` its runs record (the recording's ``task`` metadata, ``TaskInfo.family``); a
 run recorded without one (an imported bag) takes the family of the simulator's task of the same name
-(``nistbench.sim.tasks``), and a task that has neither has no family: ``family`` refuses such a dataset
+(``nistbench.tasks``), and a task that has neither has no family: ``family`` refuses such a dataset
 (``task_families``).
 """
 
@@ -104,9 +104,9 @@ def family(run_ids: Sequence[str], tasks: Sequence[str], groups: Sequence[str], 
 def task_families(dataset: Dataset) -> dict[str, str | None]:
     """Each task of a dataset -> its family: the ``family`` its runs record (``TaskInfo``, read from each
     recording's summary), else, for runs recorded without one, that of the simulator's task of the same name
-    (``nistbench.sim.tasks.TASKS``), else None. A task whose runs record two families is refused."""
+    (``nistbench.tasks.TASKS``), else None. A task whose runs record two families is refused."""
     from nistbench.recording.summary import summarize
-    from nistbench.sim.tasks import TASKS
+    from nistbench.tasks import TASKS
 
     found: dict[str, set] = {}
     for task, rel in zip(dataset.manifest["task"], dataset.manifest["path"]):

@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nistbench import store
 from nistbench.atomic import write_parquet_atomic
+from nistbench.cache import code_digest
+from nistbench.cache import key as content_key
 from nistbench.dataset.manifest import Dataset
 from nistbench.progress import track
 from nistbench.recording import Run, read_run
@@ -175,8 +176,8 @@ def _one(path: str, cache_path: str | None = None) -> pd.DataFrame:
 
 
 def _cache_key(dataset: Dataset, labels: Mapping[str, pd.DataFrame] | None) -> str:
-    return store.key({
-        "code": store.code_digest(__name__),  # the table's definition: a change rebuilds every cache
+    return content_key({
+        "code": code_digest(__name__),  # the table's definition: a change rebuilds every cache
         "runs": sorted(zip(dataset.manifest["run_id"], dataset.manifest["content_key"])),
         "labels": None if labels is None else dict(labels),
     }, length=24)
@@ -198,8 +199,8 @@ def frames(dataset: Dataset | str | Path, *, labels: Mapping[str, pd.DataFrame] 
         return pd.read_parquet(cache_path)
     paths = [str(dataset.root / rel) for rel in dataset.manifest["path"]]
     runs_dir = cache_path.parent / "runs"
-    code = store.code_digest(__name__)
-    run_caches = [str(runs_dir / f"{run_id}-{store.key(content, code)}.parquet") if cache else None
+    code = code_digest(__name__)
+    run_caches = [str(runs_dir / f"{run_id}-{content_key(content, code)}.parquet") if cache else None
                   for run_id, content in zip(dataset.run_ids, dataset.manifest["content_key"])]
     if jobs > 1:
         with process_pool(jobs) as pool:
@@ -222,7 +223,7 @@ class FrameBuilder:
     """The frames table built online, one row per camera frame, from samples as they arrive: the streaming twin
     of ``run_frames`` (a closed loop feeds its estimator these rows). Feed ``sample``/``primitive`` in time
     order and call ``frame`` at each camera frame, after every sample at or before it; the row has the same
-    values as ``run_frames`` gives for the recorded run (``tests/test_frames.py`` checks it)."""
+    values as ``run_frames`` gives for the recorded run (``tests/dataset/test_frames.py`` checks it)."""
 
     def __init__(self, *, run_id: str, task: str, start_ns: int) -> None:
         self.run_id, self.task, self.start_ns = run_id, task, int(start_ns)

@@ -18,7 +18,8 @@
   start of ``fit`` with one ``EstimatorError`` line; using an unfitted estimator raises ``NotFittedError``, which
   is also scikit-learn's (a ``ValueError`` and an ``AttributeError``).
 
-Methods register under their paper name with ``@register``; ``create(name, **params)`` builds one.
+Methods register under their paper name with ``nistbench.estimation.registry.register``; ``registry.create(name,
+**params)`` builds one.
 """
 
 from __future__ import annotations
@@ -37,11 +38,8 @@ from sklearn.base import BaseEstimator
 
 from nistbench.atomic import write_atomic
 from nistbench.domain import Domain, load_domain
+from nistbench.estimation import persist
 from nistbench.estimation.errors import EstimatorError
-
-REGISTRY: dict[str, type[Estimator]] = {}
-SAVE_FORMAT = 2  # the layout of a saved estimator's file (1: a pickle, no longer read; 2: nistbench.estimation.persist)
-MODEL_SUFFIX = ".nbm"  # the file name ending of a saved estimator
 
 
 class NotFittedError(EstimatorError, sklearn.exceptions.NotFittedError):
@@ -114,43 +112,6 @@ POSITIVE = Number(0, open_low=True)
 NON_NEGATIVE = Number(0)
 COUNT = Number(1, integer=True)
 SEED = Number(0, 2**32 - 1, integer=True, optional=True)
-
-
-def register(cls: type[Estimator]) -> type[Estimator]:
-    REGISTRY[cls.name] = cls
-    return cls
-
-
-METHOD_MODULES = ("nistbench.estimation.manual", "nistbench.estimation.pred", "nistbench.estimation.state",
-                  "nistbench.estimation.histogram_filter")  # each registers its methods
-
-
-PAPER_METHODS = ("Pred", "State", "Filter", "Manual", "Pred-Image", "Pred-MF", "State-Image", "State-MF")
-# the paper's eight and the learned baselines on Pred's handcrafted motion/force features (what the features buy)
-BENCHMARK_METHODS = (*PAPER_METHODS, "State-HF", "Filter-HF")
-
-
-def methods() -> list[str]:
-    """Every registered method name, the paper's eight first, in the paper's order."""
-    import importlib
-
-    for module in METHOD_MODULES:
-        importlib.import_module(module)
-    return [m for m in PAPER_METHODS if m in REGISTRY] + sorted(set(REGISTRY) - set(PAPER_METHODS))
-
-
-def resolve_method(name: str) -> str:
-    """A method's registered name from any spelling of its case (``pred`` -> ``Pred``)."""
-    known = methods()
-    by_lower = {m.lower(): m for m in known}
-    if name.lower() not in by_lower:
-        raise EstimatorError(f"unknown method {name!r}; methods are {', '.join(known)}")
-    return by_lower[name.lower()]
-
-
-def create(name: str, **params) -> Estimator:
-    """An estimator by its registered (paper) name, any case, with these constructor parameters."""
-    return REGISTRY[resolve_method(name)](**params)
 
 
 class Tracker:
@@ -263,16 +224,12 @@ class Estimator(BaseEstimator):
 
     def save(self, path: str | Path) -> Path:
         """Write this estimator to ``path`` as data (``nistbench.estimation.persist``; ``MODEL_SUFFIX`` names it)."""
-        from nistbench.estimation.persist import dumps
-
-        return write_atomic(path, dumps(self))
+        return write_atomic(path, persist.dumps(self))
 
     @staticmethod
     def load(path: str | Path) -> Estimator:
         """Load a saved estimator. Its file is data only (JSON and numpy arrays), rebuilt by this package's code:
         nothing in it is run, and an old pickled estimator is refused."""
-        from nistbench.estimation import persist
-
         return persist.load(Path(path))
 
 

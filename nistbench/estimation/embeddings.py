@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nistbench import store
+from nistbench import cache
 from nistbench.dataset.manifest import Dataset
 from nistbench.estimation.backbone import Backbone, _torch, load_backbone
 from nistbench.estimation.errors import EstimatorError
@@ -36,13 +36,13 @@ def embedding_code() -> str:
     are the backbone's fingerprint, the cache's folder."""
     import cv2
 
-    files = store.module_closure(EMBEDDING_MODULE) + [_source(DECODER_MODULE)]
-    return store.key([(str(p.relative_to(store.PACKAGE)), p.read_bytes()) for p in files],
+    files = cache.module_closure(EMBEDDING_MODULE) + [_source(DECODER_MODULE)]
+    return cache.key([(str(p.relative_to(cache.PACKAGE)), p.read_bytes()) for p in files],
                      _torch().__version__, cv2.__version__)
 
 
 def _source(module: str) -> Path:
-    return store.PACKAGE.joinpath(*module.split(".")[1:]).with_suffix(".py")
+    return cache.PACKAGE.joinpath(*module.split(".")[1:]).with_suffix(".py")
 
 
 def cache_path(dataset: Dataset, run_id: str, backbone: Backbone, views: int = 0, *, code: str | None = None) -> Path:
@@ -51,7 +51,7 @@ def cache_path(dataset: Dataset, run_id: str, backbone: Backbone, views: int = 0
     backbone's fingerprint."""
     code = code or embedding_code()
     content = dataset.manifest.set_index("run_id").loc[run_id, "content_key"]
-    key = store.key(content, views, AUGMENT_STRENGTH, list(AUGMENT_CROP), code)
+    key = cache.key(content, views, AUGMENT_STRENGTH, list(AUGMENT_CROP), code)
     return dataset.cache_dir() / "embeddings" / backbone.fingerprint / f"{run_id}-{key}-views{views}.npy"
 
 

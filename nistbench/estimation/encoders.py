@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nistbench.estimation.base import EstimatorError
+from nistbench.estimation.errors import EstimatorError
 
 TRAINING = {"epochs": 10, "batch_size": 64, "lr": 1e-3, "weight_decay": 1e-4}
 

@@ -29,7 +29,7 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from nistbench import store
+from nistbench import cache
 from nistbench.dataset.frames import SIGNALS
 from nistbench.estimation.base import EstimatorError
 
@@ -88,7 +88,7 @@ class MFFeatures:
                          float(self.z_hist[-1] - self.z_hist[0]), float(self.contact is not None)])
 
 
-FEATURES = store.Memo(4096)  # features of runs seen in this process, by their inputs' content and the settings
+FEATURES = cache.Memo(4096)  # features of runs seen in this process, by their inputs' content and the settings
 
 
 def run_features(run_frames: pd.DataFrame, **params) -> np.ndarray:
@@ -104,7 +104,7 @@ def run_features(run_frames: pd.DataFrame, **params) -> np.ndarray:
         f = MFFeatures(**params)
         return np.array([f.step(dict(zip(_INPUTS, row))) for row in x]).reshape(len(x), len(NAMES))
 
-    return FEATURES(store.key(x, params), compute)
+    return FEATURES(cache.key(x, params), compute)
 
 
 def table_features(frames: pd.DataFrame, **params) -> tuple[np.ndarray, pd.DataFrame]:

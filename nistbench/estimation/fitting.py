@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nistbench.estimation.base import Estimator, EstimatorError, create
+from nistbench.estimation.base import Estimator, EstimatorError
+from nistbench.estimation.registry import create
 
 
 @dataclass
@@ -67,8 +68,8 @@ def fit_method(dataset, method: str, *, labels: str | Path = "truth", backbone: 
                annotator_root: Path = Path("labels")) -> FitResult:
     import time
 
-    from nistbench.bench.metrics import frame_scores
     from nistbench.estimation.embeddings import with_embeddings
+    from nistbench.metrics import frame_scores
 
     est = create(method, random_state=seed, **({"backbone": backbone} if method.lower() != "manual" else {}))
     table = labelled_frames(dataset, labels, annotator_root=annotator_root, progress=progress)

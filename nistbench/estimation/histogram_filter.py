@@ -31,20 +31,12 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
-from nistbench.estimation.base import (
-    COUNT,
-    NON_NEGATIVE,
-    POSITIVE,
-    EstimatorError,
-    Number,
-    Text,
-    Tracker,
-    register,
-)
+from nistbench.estimation.base import COUNT, NON_NEGATIVE, POSITIVE, EstimatorError, Number, Text, Tracker
+from nistbench.estimation.bayes_filter import forward_filter
 from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, torch_module
 from nistbench.estimation.features import HISTORY, MODALITIES
-from nistbench.estimation.filter import forward_filter
 from nistbench.estimation.pred import BayesTracker, action_indices, counted_filter
+from nistbench.estimation.registry import register
 from nistbench.estimation.training import FrameSet, LearnedBaseline, modality_inputs, module_key
 
 _BLOCKED = -1e4  # logit of a transition held at zero (finite: no NaN gradients)

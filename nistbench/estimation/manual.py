@@ -1,6 +1,6 @@
 """Manual: the open-loop policy's own motion and force thresholds, mapped to states. No training.
 
-The thresholds are the simulator policy's (``nistbench.sim.policy.PolicyConfig``: one source of truth). The
+The contact and drop thresholds are the policy's (``nistbench.thresholds``: one source of truth). The
 robot-side signals are those of the frames table; the tare is the first frame's force, taken in free space as the
 policy does. Per frame, in this order:
 
@@ -31,11 +31,11 @@ from nistbench.estimation.base import (
     EstimatorError,
     Number,
     Tracker,
-    register,
     smoothed_one_hot,
 )
-from nistbench.sim.policy import PolicyConfig
-from nistbench.sim.tasks import TASKS
+from nistbench.estimation.registry import register
+from nistbench.tasks import TASKS
+from nistbench.thresholds import CONTACT_FORCE_N, DROP_THRESHOLD_M
 
 FRAME_COLUMNS = ("fz_n_mean", "z_m", "action", "task")  # what a tracker's step reads of a frame
 
@@ -65,10 +65,8 @@ class Manual(Estimator):
     def fit(self, train_frames=None, val_frames=None) -> Manual:
         """Nothing to learn; resolves the thresholds (the policy's where not given) and the domain."""
         self._validate_params()
-        policy = PolicyConfig()
-        self.contact_force_n_ = policy.contact_force_n if self.contact_force_n is None else self.contact_force_n
-        self.drop_threshold_m_ = policy.drop_threshold_m if self.drop_threshold_m is None \
-            else self.drop_threshold_m
+        self.contact_force_n_ = CONTACT_FORCE_N if self.contact_force_n is None else self.contact_force_n
+        self.drop_threshold_m_ = DROP_THRESHOLD_M if self.drop_threshold_m is None else self.drop_threshold_m
         domain = self._domain()
         self.states_ = domain.state_names
         missing = {"FREE", "ONSURFACE", "SEARCHING", "ALIGNED", "INSERTED", "FULLYINSERTED", "FALLEN"} - \

@@ -27,9 +27,9 @@ from __future__ import annotations
 import numpy as np
 from sklearn.mixture import GaussianMixture
 
-from nistbench import store
+from nistbench import cache
 
-MIXTURES = store.Memo(20_000)  # fitted 1-d mixtures by the content of their data and settings
+MIXTURES = cache.Memo(20_000)  # fitted 1-d mixtures by the content of their data and settings
 OUTLIER_RANGE = 100.0  # logits: the width of the outlier component's uniform density
 TRANSFORMS = ("logit", "log", "prob")
 
@@ -92,7 +92,7 @@ class GMMObservationModel:
             gmm = GaussianMixture(n_components=k, reg_covar=self.reg_covar, random_state=self.random_state)
             return Gaussian1D(gmm.fit(h.reshape(-1, 1)))
 
-        return MIXTURES(store.key(h, k, self.reg_covar, self.random_state), fit)
+        return MIXTURES(cache.key(h, k, self.reg_covar, self.random_state), fit)
 
     def fit(self, logits: np.ndarray, states: np.ndarray, actions: np.ndarray, n_states: int,
             n_actions: int, *, prior: GMMObservationModel | None = None) -> GMMObservationModel:

@@ -59,7 +59,11 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from nistbench import __version__
-from nistbench.estimation.base import REGISTRY, SAVE_FORMAT, Estimator, EstimatorError, methods
+from nistbench.estimation.errors import EstimatorError
+from nistbench.estimation.registry import REGISTRY, methods
+
+SAVE_FORMAT = 2  # the layout of a saved estimator's file (1: a pickle, no longer read; 2: this module's)
+MODEL_SUFFIX = ".nbm"  # the file name ending of a saved estimator
 
 MAGIC = "nistbench-estimator"
 DOCUMENT = "estimator.json"
@@ -128,7 +132,7 @@ class _Writer:
         self.kept: list = []  # the objects given an id stay alive, so their ids are not reused while writing
         self.names = {kind.cls: name for name, kind in types().items()}
 
-    def document(self, est: Estimator) -> dict:
+    def document(self, est: BaseEstimator) -> dict:
         if REGISTRY.get(est.name) is not type(est):
             raise EstimatorError(f"cannot save a {type(est).__name__}: it is not a registered method "
                                  f"(nistbench.estimation.base.register)")
@@ -200,7 +204,7 @@ def _member(path: str) -> zipfile.ZipInfo:
     return info
 
 
-def dumps(est: Estimator) -> bytes:
+def dumps(est: BaseEstimator) -> bytes:
     """The bytes of the saved ``est``."""
     writer = _Writer()
     doc = writer.document(est)
@@ -366,7 +370,7 @@ def _refit_hint(method: str | None) -> str:
     return f"`nistbench fit DATASET --method {method or 'METHOD'}`"
 
 
-def load(path: Path) -> Estimator:
+def load(path: Path) -> BaseEstimator:
     """The estimator saved at ``path`` (``Estimator.load``)."""
     try:
         with open(path, "rb") as f:
@@ -406,7 +410,7 @@ def member_size(zf: zipfile.ZipFile, name: str) -> int:
     return size
 
 
-def _read(zf: zipfile.ZipFile, path: Path) -> Estimator:
+def _read(zf: zipfile.ZipFile, path: Path) -> BaseEstimator:
     if DOCUMENT not in zf.namelist():
         raise Refused(f"not a saved nistbench estimator (no {DOCUMENT})")
     member_size(zf, DOCUMENT)

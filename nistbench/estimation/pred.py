@@ -14,7 +14,7 @@
    ``temperature=None`` (the defaults) all three are chosen inside ``fit`` on the validation runs alone
    (``select_observation``: fit on half of them, score the filtered estimates of the other half, both ways),
    never on test runs.
-3. **Filter** (``nistbench.estimation.filter``): T(s | s', a) and b_0 from visit counts in the training runs,
+3. **Filter** (``nistbench.estimation.bayes_filter``): T(s | s', a) and b_0 from visit counts in the training runs,
    with ``smoothing`` added to the transitions the domain allows (and self-loops); the log-likelihood of a frame
    is the sum over predicates of log p(g(ℓ_p) | s, a).
 
@@ -41,13 +41,13 @@ from nistbench.estimation.base import (
     OneOf,
     Text,
     Tracker,
-    register,
 )
+from nistbench.estimation.bayes_filter import OnlineFilter, forward_filter, prior_from_counts, transition_from_counts
 from nistbench.estimation.features import HISTORY, MODALITIES, MFFeatures, RawWindow, image_features, table_inputs
-from nistbench.estimation.filter import OnlineFilter, forward_filter, prior_from_counts, transition_from_counts
 from nistbench.estimation.image_embedding import image_views
 from nistbench.estimation.observation import TRANSFORMS, GMMObservationModel
 from nistbench.estimation.predicates import PredicateClassifiers
+from nistbench.estimation.registry import register
 
 
 class ImageInput:

@@ -18,10 +18,10 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
-from nistbench import store
-from nistbench.estimation.base import EstimatorError
+from nistbench import cache
+from nistbench.estimation.errors import EstimatorError
 
-FITS = store.Memo(64)  # fitted classifiers by the content of their inputs and settings
+FITS = cache.Memo(64)  # fitted classifiers by the content of their inputs and settings
 CONSTANT_LOGIT = 5.0  # logit of a predicate seen with one value only (probability 0.993)
 
 
@@ -48,7 +48,7 @@ class PredicateClassifiers:
 
         Pred and its ablations fit the same classifiers on the same frames in a benchmark fold: a fit is
         reused within a process (``FITS``, keyed by the inputs' content and the settings), as a private copy."""
-        key = store.key(x, states, table, list(names), {"C": self.C, "max_iter": self.max_iter})
+        key = cache.key(x, states, table, list(names), {"C": self.C, "max_iter": self.max_iter})
         fitted = FITS(key, lambda: self._fit(x, states, table, names))
         vars(self).update(fitted)
         return self

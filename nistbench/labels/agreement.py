@@ -12,9 +12,10 @@ from __future__ import annotations
 import numpy as np
 from sklearn.metrics import cohen_kappa_score
 
-from nistbench.bench.metrics import frame_scores
 from nistbench.domain import Domain
-from nistbench.labels.labelset import LabelError, LabelProblems, LabelSet, frame_times, validate
+from nistbench.labels.errors import LabelError
+from nistbench.labels.labelset import LabelProblems, LabelSet, frame_times, validate
+from nistbench.metrics import frame_scores
 
 
 def _boundaries(states: np.ndarray, t_ns: np.ndarray) -> list[tuple[int, str]]:

@@ -51,7 +51,8 @@ import numpy as np
 
 from nistbench.domain import Domain
 from nistbench.labels import editlog
-from nistbench.labels.labelset import TRUTH, LabelError, LabelSet, RunLabels, segments_from_frames, write
+from nistbench.labels.errors import LabelError
+from nistbench.labels.labelset import TRUTH, LabelSet, RunLabels, log_path, segments_from_frames, write
 
 NAME = "sim-annotator"
 NEIGHBOURS = (("SEARCHING", "ALIGNED"), ("INSERTED", "FULLYINSERTED"))
@@ -209,7 +210,7 @@ def write_run(labelset: LabelSet, run: SimulatedRun) -> Path:
     """Write one run's label file (the previous one kept as ``.bak``) and its edit log (a previous log kept as
     ``.edits.jsonl.bak``: the new one describes the new file)."""
     path = write(labelset.path(run.labels.run_id), run.labels)
-    log = editlog.log_path(path)
+    log = log_path(path)
     if log.exists():
         os.replace(log, log.with_name(log.name + ".bak"))
     for change in run.changes:
@@ -251,7 +252,7 @@ def simulate(dataset, folder: str | Path, model: AnnotatorModel = AnnotatorModel
             raise LabelError(f"{labelset.folder} already labels {len(existing)} run(s) (e.g. {existing[0]}); pass "
                              f"--overwrite to replace them (the old files are kept as .bak)")
         for run_id in existing:
-            log = editlog.log_path(labelset.path(run_id))
+            log = log_path(labelset.path(run_id))
             if not is_simulated(editlog.read(log)):
                 raise LabelError(f"{labelset.path(run_id)} holds a person's labels ({log.name} has their changes); "
                                  f"it is never replaced: simulate under another name")

@@ -21,16 +21,10 @@ import os
 from datetime import UTC, datetime
 from pathlib import Path
 
-from nistbench.labels.labelset import SUFFIX, LabelError
+from nistbench.labels.errors import LabelError
 
 LOG_SUFFIX = ".edits.jsonl"
 OPS = ("set", "move", "remove", "undo", "redo", "accept")
-
-
-def log_path(label_path: str | Path) -> Path:
-    """The edit log beside ``label_path`` (``<run_id>.yaml`` -> ``<run_id>.edits.jsonl``)."""
-    label_path = Path(label_path)
-    return label_path.with_name(label_path.name.removesuffix(SUFFIX) + LOG_SUFFIX)
 
 
 def now_utc() -> str:

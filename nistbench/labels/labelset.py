@@ -30,7 +30,8 @@ import yaml
 
 from nistbench.atomic import write_atomic
 from nistbench.domain import Domain
-from nistbench.errors import NistbenchError
+from nistbench.labels import editlog
+from nistbench.labels.errors import LabelError
 
 FORMAT = "nistbench-labels/1"
 SUFFIX = ".yaml"
@@ -41,8 +42,10 @@ _quote = reprlib.Repr()
 _quote.maxlevel, _quote.maxlist, _quote.maxstring, _quote.maxlong, _quote.maxother = 2, 4, 60, 40, 60
 
 
-class LabelError(NistbenchError):
-    """A label file or set is invalid (format, segments, states), or would overwrite labels."""
+def log_path(label_path: str | Path) -> Path:
+    """The edit log beside ``label_path`` (``<run_id>.yaml`` -> ``<run_id>.edits.jsonl``)."""
+    label_path = Path(label_path)
+    return label_path.with_name(label_path.name.removesuffix(SUFFIX) + editlog.LOG_SUFFIX)
 
 
 class LabelProblems(LabelError):
@@ -323,8 +326,6 @@ def check(dataset, folder: str | Path, domain: Domain) -> dict[Path, list[str]]:
     every file of the set; files without problems are left out. A set other than ``truth`` is a person's: the
     edit log of each valid file must show a person's change, and a run of one single state an explicit accept
     (:func:`person_problems`). Reads only."""
-    from nistbench.labels import editlog
-
     labelset = LabelSet.open(folder)
     problems: dict[Path, list[str]] = {}
     labelled = set(labelset.run_ids())
@@ -340,7 +341,7 @@ def check(dataset, folder: str | Path, domain: Domain) -> dict[Path, list[str]]:
             continue
         found = validate(labels, domain, frame_t=frame_times(dataset, run_id))
         if not found and labelset.annotator != TRUTH:  # a valid file of a person's set: did a person make it?
-            log = editlog.log_path(path)
+            log = log_path(path)
             try:
                 found += person_problems(labels, editlog.read(log), log.name)
             except LabelError as exc:

@@ -34,78 +34,20 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from nistbench import __version__, store
+from nistbench import __version__, cache
 from nistbench.atomic import write_atomic
-from nistbench.errors import NistbenchError
 from nistbench.executors import Engine, Task, run_tasks
+from nistbench.online.config import OnlineConfig, OnlineError
 from nistbench.online.plan import FORMAT, machine_settings, plan
-from nistbench.online.trial import MANUAL_RETRY, ORACLE, UNTRAINED
 from nistbench.workers import ignore_sigint
 
-PAPER_TASKS = ("dsub", "usb", "rj45")
-PAPER_METHODS = ("Pred", "State", "Filter", "Manual")
-TRIAL_SEED = 700_000  # disjoint from the datasets' seeds (nist-sim-v1 0+, CI 100000+, backbone 500000+)
 RESULT_FORMAT = 2  # a trial's result file: 2 added the decisions with the ground truth at each
-
-
-class OnlineError(NistbenchError):
-    """The closed-loop experiment cannot run with these settings or on this dataset."""
-
-
-@dataclass(frozen=True)
-class OnlineConfig:
-    dataset: str  # the labelled training dataset (its definition gives the trials' simulation settings)
-    tasks: tuple[str, ...] = PAPER_TASKS
-    trials: int = 20
-    methods: tuple[str, ...] = PAPER_METHODS
-    labels: str = "truth"
-    labels_root: str = "labels"
-    backbone: str = "nist-simclr"
-    views: int = 2  # augmented image views for the learned baselines' training
-    seed: int = TRIAL_SEED
-    time_limit_s: float = 60.0
-    confirm_frames: int = 2  # the state machine acts on an estimate held this many frames in a row
-    max_resets: int = 3  # resets after a FALLEN estimate before the machine gives up
-    drop_trigger: bool = False  # the search's own drop threshold also switches to Insert
-    val_fraction: float = 0.25
-    quick: bool = False  # trials at the test scale of the dataset's settings (64 px images, a 10 s search)
-    params: dict = field(default_factory=dict)  # method name -> constructor parameters (tests: epochs)
-    train_trials: str | None = None  # an earlier experiment's folder: its recorded trials join the training runs
-    model_seeds: int = 1  # training seeds per learned model (random_state seed, seed + 1, ...): each drives the trials
-
-    def __post_init__(self) -> None:
-        from nistbench.estimation.base import resolve_method
-        from nistbench.sim.tasks import task as get_task
-
-        try:
-            named = {ORACLE.lower(): ORACLE, MANUAL_RETRY.lower(): MANUAL_RETRY}
-            methods = tuple(dict.fromkeys(named.get(m.lower()) or resolve_method(m) for m in self.methods))
-            tasks = tuple(dict.fromkeys(get_task(t).name for t in self.tasks))
-        except NistbenchError as exc:
-            raise OnlineError(str(exc)) from None
-        if not methods or not tasks:
-            raise OnlineError("give at least one task and one method")
-        if self.trials < 1:
-            raise OnlineError(f"--trials must be at least 1, got {self.trials}")
-        if self.model_seeds < 1:
-            raise OnlineError(f"--model-seeds must be at least 1, got {self.model_seeds}")
-        if self.confirm_frames < 1 or self.max_resets < 0:
-            raise OnlineError(f"--confirm-frames must be at least 1 and --max-resets at least 0, got "
-                              f"{self.confirm_frames} and {self.max_resets}")
-        if not 0.0 < self.val_fraction < 1.0:
-            raise OnlineError(f"the validation fraction must be in (0, 1), got {self.val_fraction}")
-        object.__setattr__(self, "methods", methods)
-        object.__setattr__(self, "tasks", tasks)
-
-    @property
-    def learned(self) -> tuple[str, ...]:
-        return tuple(m for m in self.methods if m not in UNTRAINED)
 
 
 # --- training ----------------------------------------------------------------------------------------------------
@@ -115,11 +57,11 @@ def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str
                 model_seed: int = 0) -> dict:
     """Task: train ``method`` on every other task's runs, fine-tune it on ``task``'s, save it to ``path``. The
     runs are split with ``config.seed`` whatever the model seed; training uses ``config.seed + model_seed``."""
-    from nistbench.bench.metrics import frame_scores
     from nistbench.dataset import Dataset
-    from nistbench.estimation.base import create
     from nistbench.estimation.encoders import torch_threads
     from nistbench.estimation.fitting import split_runs
+    from nistbench.estimation.registry import create
+    from nistbench.metrics import frame_scores
 
     ds = Dataset.open(config.dataset)
     table = _training_table(config, ds)
@@ -167,7 +109,7 @@ def train_model(_shared, config: OnlineConfig, task: str, method: str, path: str
     return info
 
 
-TABLES = store.Memo(1)  # the training table of the models a worker trains one after the other
+TABLES = cache.Memo(1)  # the training table of the models a worker trains one after the other
 
 
 def _training_table(config: OnlineConfig, ds) -> pd.DataFrame:
@@ -179,7 +121,7 @@ def _training_table(config: OnlineConfig, ds) -> pd.DataFrame:
         table = labelled_frames(ds, config.labels, annotator_root=Path(config.labels_root))
         return with_embeddings(table, ds, backbone=config.backbone, views=config.views)
 
-    key = store.key(config.dataset, config.labels, config.labels_root, config.backbone, config.views,
+    key = cache.key(config.dataset, config.labels, config.labels_root, config.backbone, config.views,
                     list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
     return TABLES(key, build)
 
@@ -197,16 +139,16 @@ def _trials_table(config: OnlineConfig) -> pd.DataFrame:
         table["label"] = table["truth_state"]
         return with_embeddings(table, ds, backbone=config.backbone, views=config.views)
 
-    key = store.key(config.backbone, config.views, list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
+    key = cache.key(config.backbone, config.views, list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
     return TRIAL_TABLES(key, build)
 
 
-TRIAL_TABLES = store.Memo(1)  # the training trials' table (train_trials), beside the dataset's
+TRIAL_TABLES = cache.Memo(1)  # the training trials' table (train_trials), beside the dataset's
 
 
 # --- trials -----------------------------------------------------------------------------------------------------
 
-MODELS = store.Memo(1)  # the model of the trials a worker runs: they come model by model
+MODELS = cache.Memo(1)  # the model of the trials a worker runs: they come model by model
 
 
 def run_one(_shared, out: str, trial: dict, sim: dict, time_limit_s: float, machine: dict) -> dict:

@@ -13,17 +13,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from nistbench import store
+from nistbench import cache
 from nistbench.errors import NistbenchError
 
 if TYPE_CHECKING:
-    from nistbench.online.experiment import OnlineConfig
+    from nistbench.online.config import OnlineConfig
 
 FORMAT = "nistbench-online/1"
 
 
 def trial_seed(config: OnlineConfig, task: str, k: int) -> int:
-    from nistbench.sim.tasks import TASKS
+    from nistbench.tasks import TASKS
 
     return config.seed + 1000 * list(TASKS).index(task) + k
 
@@ -34,7 +34,7 @@ def trial_id(task: str, method: str, k: int, model_seed: int = 0) -> str:
 
 def model_file(method: str, model_seed: int = 0) -> str:
     """The model's file name in ``models/<task>/``: ``<method>.nbm``, ``<method>-seed<s>.nbm`` after the first seed."""
-    from nistbench.estimation.base import MODEL_SUFFIX
+    from nistbench.estimation.persist import MODEL_SUFFIX
 
     return f"{method}{MODEL_SUFFIX}" if not model_seed else f"{method}-seed{model_seed}{MODEL_SUFFIX}"
 
@@ -49,9 +49,9 @@ def parse_model_file(stem: str) -> tuple[str, int]:
 
 def model_code(methods) -> str:
     """The digest of the code a fitted model depends on: its estimator and the training frames' making."""
-    from nistbench.estimation.base import REGISTRY, resolve_method
+    from nistbench.estimation.registry import REGISTRY, resolve_method
 
-    return store.code_digest("nistbench.estimation.fitting",
+    return cache.code_digest("nistbench.estimation.fitting",
                              *sorted({REGISTRY[resolve_method(m)].__module__ for m in methods}))
 
 
@@ -63,7 +63,7 @@ def machine_settings(config: OnlineConfig) -> dict:
 
 def trial_code() -> str:
     """The digest of the code a trial depends on besides its model's: the simulator and the closed loop."""
-    return store.code_digest("nistbench.online.trial", "nistbench.sim.run")
+    return cache.code_digest("nistbench.online.trial", "nistbench.sim.run")
 
 
 @dataclass
@@ -83,12 +83,12 @@ def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[s
     -> content key, ``labels``: the label set's digest. The first model seed's keys, files and run ids are those
     of an experiment with one."""
     out = Path(out)
-    base_key = store.key(FORMAT, sim, config.time_limit_s, machine_settings(config), trial_code())
+    base_key = cache.key(FORMAT, sim, config.time_limit_s, machine_settings(config), trial_code())
     models, trials = [], []
     for task in config.tasks:
         for method in config.learned:
             for s in range(config.model_seeds):
-                key = store.key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views,
+                key = cache.key(FORMAT, model_code([method]), runs, labels, config.backbone, config.views,
                                 config.val_fraction, config.params.get(method, {}), task, method, config.seed,
                                 *([("model seed", s)] if s else []))
                 models.append({"task": task, "method": method, "model_seed": s, "key": key,
@@ -102,7 +102,7 @@ def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[s
                     seed = trial_seed(config, task, k)
                     trials.append({"task": task, "method": method, "model_seed": s, "k": k, "seed": seed,
                                    "run_id": trial_id(task, method, k, s),
-                                   "key": store.key(base_key, seed, method, model["key"] if model else None),
+                                   "key": cache.key(base_key, seed, method, model["key"] if model else None),
                                    "model": model["path"] if model else None,
                                    "model_key": model["key"] if model else None})
     return Plan(config, out, sim, base_key, models, trials)
@@ -111,7 +111,7 @@ def plan_units(config: OnlineConfig, out: str | Path, *, sim: dict, runs: dict[s
 def plan(config: OnlineConfig, out: str | Path) -> Plan:
     """The plan of ``config`` on its training dataset, whose settings the trials simulate with."""
     from nistbench.dataset import Dataset
-    from nistbench.online.experiment import OnlineError
+    from nistbench.online.config import OnlineError
     from nistbench.sim.dataset import DEFINITION_FILE, DatasetDefinition, quick
 
     try:
@@ -159,7 +159,7 @@ def training_trials(config: OnlineConfig, out: str | Path, sim: dict):
     import json
 
     from nistbench.dataset import Dataset
-    from nistbench.online.experiment import OnlineError
+    from nistbench.online.config import OnlineError
 
     folder = Path(config.train_trials)
     if folder.resolve() == Path(out).resolve():
@@ -185,7 +185,7 @@ def training_trials(config: OnlineConfig, out: str | Path, sim: dict):
 def _refuse_shared_seeds(seeds: set[int], runs, what: str, whose: str, advice: str) -> None:
     """No run of ``runs`` (a manifest) may have a seed of ``seeds``: it would be the same hole, friction and
     noise as a trial (``whose`` trials), one in training and one scored."""
-    from nistbench.online.experiment import OnlineError
+    from nistbench.online.config import OnlineError
 
     shared = sorted(seeds & {int(v) for v in runs["seed"].dropna()})
     if shared:
@@ -199,4 +199,4 @@ def labels_digest(config: OnlineConfig, dataset_name: str) -> str:
     from nistbench.labels.labelset import label_folder
 
     files = sorted(label_folder(config.labels, dataset_name, config.labels_root).glob("*.yaml"))
-    return store.key(str(config.labels), [(p.name, p.read_bytes()) for p in files])
+    return cache.key(str(config.labels), [(p.name, p.read_bytes()) for p in files])

@@ -64,7 +64,7 @@ def held_confusions(truth: np.ndarray, estimate: np.ndarray, min_frames: int) ->
 
 
 def _scores(truth: np.ndarray, estimate: np.ndarray, states: list[str]) -> dict:
-    from nistbench.bench.metrics import frame_scores
+    from nistbench.metrics import frame_scores
 
     s = frame_scores(truth, estimate, order=states)
     present = set(truth)

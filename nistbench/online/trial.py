@@ -31,7 +31,7 @@ from nistbench.recording import jpeg
 from nistbench.sim.config import SimConfig
 from nistbench.sim.policy import OpenLoopPolicy
 from nistbench.sim.run import T0_NS, setup_for, simulate_run
-from nistbench.sim.tasks import task as get_task
+from nistbench.tasks import task as get_task
 
 TIME_LIMIT_S = 60.0
 ORACLE = "Oracle"
@@ -105,7 +105,7 @@ def run_trial(task: str, seed: int, *, method: str, estimator=None, config: SimC
                              confirm_frames=confirm_frames, max_resets=max_resets, drop_trigger=drop_trigger)
     builder = FrameBuilder(run_id=run_id, task=task, start_ns=T0_NS)
     if method == MANUAL_RETRY and estimator is None:
-        from nistbench.estimation.base import create
+        from nistbench.estimation.registry import create
 
         estimator = create("Manual").fit()  # nothing to learn: the open-loop policy's thresholds
     tracker = estimator.online() if estimator is not None else None

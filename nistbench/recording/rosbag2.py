@@ -4,7 +4,7 @@ rosbag2 (Iron and later) writes, beside ``metadata.yaml``, one MCAP metadata rec
 ``serialized_metadata`` holds the YAML of ``rosbag2_bagfile_information`` (version 9: format version, storage,
 the file, start time and duration, message counts per topic with each topic's type, serialization format,
 offered QoS profiles and type description hash). A ``.mcap`` file with it describes itself to ROS 2 tooling
-without a ``metadata.yaml``; ``tests/test_rosbag2.py`` writes the record out as one and opens the file with
+without a ``metadata.yaml``; ``tests/recording/test_rosbag2.py`` writes the record out as one and opens the file with
 rosbags' rosbag2 reader. The QoS profiles are read and written with rosbags (``parse_qos``, ``dump_qos_v9``).
 """
 

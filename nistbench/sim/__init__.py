@@ -1,6 +1,6 @@
 """MuJoCo simulation of the paper's eight insertion tasks on the NIST ATB1: the default data source.
 
-``nistbench.sim.tasks`` (geometry), ``scene`` (MJCF), ``plant`` (physics, sensors, camera), ``policy`` (the
+``nistbench.tasks`` (geometry), ``scene`` (MJCF), ``plant`` (physics, sensors, camera), ``policy`` (the
 open-loop primitives), ``truth`` (geometric ground truth), ``run`` (one recorded run), ``dataset`` (a dataset
 from its definition file). MuJoCo is imported only when a plant is built, after ``gl`` chose a headless backend.
 """

@@ -217,7 +217,7 @@ class LatchConfig:
     length_m: tuple[float, float] = (0.001, 0.002)
 
     def __post_init__(self) -> None:
-        from nistbench.sim.tasks import TASKS
+        from nistbench.tasks import TASKS
 
         tasks = self.tasks if isinstance(self.tasks, (tuple, list)) else None
         if tasks is None or any(t not in TASKS for t in tasks):

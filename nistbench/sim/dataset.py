@@ -3,7 +3,7 @@
 The definition is a small YAML file (``benchmarks/datasets/nist-sim-v1.yaml`` is the published one). Recording
 writes the resolved definition (every setting, defaults included) to ``DATASET/definition.yaml`` and refuses a
 folder whose runs came from different settings. Run ``k`` of task ``t`` is ``<t>-<k:03d>`` with seed
-``seed + 1000 * index(t) + k`` (index in the fixed order of ``nistbench.sim.tasks.TASKS``), so a subset of tasks
+``seed + 1000 * index(t) + k`` (index in the fixed order of ``nistbench.tasks.TASKS``), so a subset of tasks
 or more runs per task gives the same runs, and folders of one definition can be extended or merged.
 """
 
@@ -22,7 +22,7 @@ from nistbench.executors import Engine, Task, run_tasks
 from nistbench.sim.appearance import AppearanceConfig
 from nistbench.sim.config import ArmConfig, GraspConfig, LatchConfig, SceneConfig, SimConfig
 from nistbench.sim.sensors import SensorsConfig
-from nistbench.sim.tasks import TASKS, resolve_tasks
+from nistbench.tasks import TASKS, resolve_tasks
 from nistbench.workers import ignore_sigint
 
 DEFINITION_FILE = "definition.yaml"

@@ -7,19 +7,18 @@ randomization (hole pose, friction, start pose) to the model's fields, so no run
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from nistbench.sim import gl
 from nistbench.sim import appearance as looks
-from collections import deque
-
+from nistbench.sim import gl
 from nistbench.sim.config import AppearanceDraw, ArmDraw, GraspDraw, LatchDraw, ScenePose
 from nistbench.sim.policy import Command
 from nistbench.sim.scene import EE_MASS_KG, HIDDEN_GROUP, WRIST_MASS_KG, Gains, build_mjcf
-from nistbench.sim.tasks import TaskSpec
 from nistbench.sim.truth import Geometry, footprint_checks
+from nistbench.tasks import TaskSpec
 
 GRAVITY = 9.81
 _TRANSLATION_MASS = EE_MASS_KG + WRIST_MASS_KG + 0.05 + 0.01  # end-effector, wrist, part, joint armature: K_D

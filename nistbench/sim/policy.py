@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from nistbench.sim.scene import Gains
+from nistbench.thresholds import CONTACT_FORCE_N, DROP_THRESHOLD_M
 
 
 @dataclass(frozen=True)
@@ -26,7 +27,7 @@ class PolicyConfig:
     prepare_tolerance_m: float = 0.0005
     prepare_limit_s: float = 6.0
     contact_speed_mps: float = 0.004  # MakeContact: descend at this speed ...
-    contact_force_n: float = 1.5  # ... until the tared axial force exceeds this
+    contact_force_n: float = CONTACT_FORCE_N  # ... until the tared axial force exceeds this
     settle_s: float = 1.5  # then hold the press force this long before searching
     contact_limit_s: float = 6.0
     press_force_n: float = 4.0  # Search and Insert press down with this force (randomized per run)
@@ -35,7 +36,7 @@ class PolicyConfig:
     search_freq_hz: float = 0.3
     search_ratio: float = 1.2  # y frequency / x frequency (randomized per run)
     search_phase_rad: float = 0.0  # (randomized per run)
-    drop_threshold_m: float = 0.0005  # Search ends when the tip falls this far below the contact height
+    drop_threshold_m: float = DROP_THRESHOLD_M  # Search ends when the tip falls this far below the contact height
     search_limit_s: float = 25.0
     search_yaw_amplitude_rad: float = 0.0  # nist-sim-v2: Search also rocks the tool about z (0: v1, no rocking)
     search_yaw_freq_hz: float = 1.0

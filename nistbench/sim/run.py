@@ -20,11 +20,12 @@ from nistbench.recording import Recorder, RunInfo, Transform
 from nistbench.recording.schema import EE_FRAME
 from nistbench.sim.config import PHYSICS_RATE_HZ, RunSetup, SimConfig, draw_setup
 from nistbench.sim.plant import Plant
-from nistbench.sim.scene import mounted_frames
 from nistbench.sim.policy import Observation, OpenLoopPolicy
+from nistbench.sim.scene import mounted_frames
 from nistbench.sim.sensors import Camera, ForceTorqueSensor, PoseSensor
-from nistbench.sim.tasks import TaskSpec, task as get_task
 from nistbench.sim.truth import TruthTracker
+from nistbench.tasks import TaskSpec
+from nistbench.tasks import task as get_task
 
 T0_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z: simulated time starts here, so files are reproducible
 GRIP_SLIP_S = 0.05

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nistbench.sim.tasks import TaskSpec
+from nistbench.tasks import TaskSpec
 
 FLOOR_Z = -0.04  # the board plate below the mount (m); the mount's top is at z = 0 +- the hole's z offset
 RING_SEGMENTS = 24  # faces of a round hole's polygon (its inner faces are tangent to the hole's circle)

@@ -38,7 +38,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from nistbench.domain import Domain
-from nistbench.sim.tasks import TaskSpec
+from nistbench.tasks import TaskSpec
 
 
 @dataclass(frozen=True)
