@@ -87,8 +87,8 @@ nav:
       - nistbench.recording: api/recording.md
       - nistbench.dataset: api/dataset.md
       - nistbench.estimation.base: api/estimation-base.md
-      - nistbench.estimation.bayes_filter: api/estimation-filter.md
+      - nistbench.estimation.bayes_filter: api/estimation-bayes-filter.md
       - nistbench.bench.evaluate: api/bench-evaluate.md
       - nistbench.online.experiment: api/online-experiment.md
-      - nistbench.cache: api/store.md
+      - nistbench.cache: api/cache.md
       - nistbench.executors: api/executors.md

@@ -3,6 +3,7 @@
     python benchmarks/eval_speed.py --protocol kfold --fold 0 --seeds 0,1     # fold 0 of kfold, seeds 0 and 1
     python benchmarks/eval_speed.py --protocol loto --fold 0 --seeds 0,1      # the first leave-one-task-out fold
     python benchmarks/eval_speed.py --methods Manual,State --seeds 0          # a quick look
+    python benchmarks/eval_speed.py --published --seeds 0                      # this tree against the published cells
 
 The frames table (with the cached image embeddings) is built once, by this tree's ``evaluate.prepare``. The
 baseline's ``nistbench`` package is extracted from git (``--baseline``, default the commit before the speed work)
@@ -43,12 +44,16 @@ CHOSEN = ("transform", "outlier", "temperature", "best_epoch")  # what a method 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", default="data/nist-sim-v1")
+    p.add_argument("--labels-root", default="labels", help="the folder of label sets and splits (as for eval)")
+    p.add_argument("--jobs", type=int, default=2, help="processes embedding the images not cached yet")
     p.add_argument("--protocol", default="kfold")
     p.add_argument("--fold", type=int, default=0, help="index of the fold in the split file")
     p.add_argument("--seeds", default="0,1")
     p.add_argument("--methods", default=None, help="comma-separated (default: the benchmark's)")
     p.add_argument("--baseline", default=BASELINE, help="git commit of the code to compare with")
     p.add_argument("--sequential", action="store_true", help="the baseline first, then this tree")
+    p.add_argument("--published", action="store_true",
+                   help="compare with the published cells of the dataset and protocol, not a baseline's code")
     p.add_argument("--out", default=None, help="folder for both workers' cells (default: a temporary one)")
     p.add_argument("--worker", nargs=2, metavar=("WORK", "TAG"), help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -72,16 +77,18 @@ def compare(work: Path, args, methods: tuple[str, ...], seeds: list[int]) -> int
     from nistbench.bench.evaluate import prepare
 
     t0 = time.perf_counter()
-    prep = prepare(EvalConfig(dataset=args.dataset, protocol=args.protocol, methods=methods))
+    prep = prepare(EvalConfig(dataset=args.dataset, protocol=args.protocol, methods=methods,
+                              labels_root=args.labels_root), jobs=args.jobs)
     fold = prep.folds[args.fold]
     prep.table.to_parquet(work / "table.parquet")
     job = {"dataset": args.dataset, "protocol": args.protocol, "fold": fold, "methods": list(methods),
-           "seeds": seeds}
+           "seeds": seeds, "labels_root": str(Path(args.labels_root).resolve())}
     (work / "job.json").write_text(json.dumps(job))
     print(f"{args.protocol} fold {args.fold} ({len(fold['train'])} training, {len(fold['val'])} validation, "
           f"{len(fold['test'])} test runs), seeds {seeds}, {len(methods)} methods; frames table "
           f"{prep.table.shape} in {time.perf_counter() - t0:.0f} s; work folder {work}", flush=True)
-    packages = {"baseline": extract(args.baseline, work / "baseline-code"), "this tree": ROOT}
+    packages = {"this tree": ROOT} if args.published else \
+        {"baseline": extract(args.baseline, work / "baseline-code"), "this tree": ROOT}
     logs = {}
     procs = {}
     for tag, root in packages.items():
@@ -100,6 +107,9 @@ def compare(work: Path, args, methods: tuple[str, ...], seeds: list[int]) -> int
             print(f"the {tag} worker failed (exit {proc.returncode}):\n" + "\n".join(tail))
             return 2
         results[tag] = json.loads(out.strip().splitlines()[-1])
+    if args.published:
+        return compare_published(job, results["this tree"], ROOT / "benchmarks" / "results" /
+                                 Path(args.dataset).name / args.protocol / "cells")
     return report(work, job, results, args.baseline)
 
 
@@ -122,7 +132,11 @@ def worker(work: Path, tag: str) -> int:
 
     import nistbench
     from nistbench.bench import cells
-    from nistbench.bench.config import EvalConfig
+
+    try:
+        from nistbench.bench.config import EvalConfig
+    except ImportError:  # a baseline before the configuration had a module of its own
+        from nistbench.bench.evaluate import EvalConfig
 
     job = json.loads((work / "job.json").read_text())
     cells.init_worker()
@@ -154,6 +168,35 @@ def cell_files(folder: Path) -> dict[str, Path]:
     return {p.name: p for p in sorted(folder.glob("*.json.gz"))}
 
 
+def same_output(a: dict, b: dict) -> bool:
+    """Whether two cells hold the same per-frame output and the same choices made on validation runs."""
+    return a["runs"] == b["runs"] and all(a.get(k) == b.get(k) for k in CHOSEN)
+
+
+def compare_published(job: dict, result: dict, published: Path) -> int:
+    """This tree's cells against the published cells of the same names."""
+    from nistbench.bench.cells import read_cell
+
+    files = cell_files(Path(result["cells"]))
+    differ = missing = 0
+    print(f"\nthis tree: {result['package']}\npublished: {published}\n")
+    print("| cell | CPU s | output |")
+    print("|---|---:|---|")
+    for name, path in files.items():
+        cell = name.removesuffix(".json.gz")
+        if not (published / name).exists():
+            missing += 1
+            verdict = "not published"
+        else:
+            same = same_output(read_cell(path), read_cell(published / name))
+            differ += not same
+            verdict = "identical" if same else "differs"
+        print(f"| {cell} | {result['per_cell'][cell]['cpu_s']:.1f} | {verdict} |")
+    print(f"\n{len(files) - differ - missing} of {len(files)} cells identical to the published ones"
+          + (f" ({missing} not published)" if missing else ""))
+    return 1 if differ or missing else 0
+
+
 def report(work: Path, job: dict, results: dict, baseline: str) -> int:
     from nistbench.bench.cells import read_cell
     from nistbench.bench.report import cell_scores
@@ -173,7 +216,7 @@ def report(work: Path, job: dict, results: dict, baseline: str) -> int:
     print("|---|---:|---:|---:|---:|---:|---|")
     for name, path in files_old.items():
         a, b = read_cell(path), read_cell(files_new[name])
-        same = a["runs"] == b["runs"] and all(a.get(k) == b.get(k) for k in CHOSEN)
+        same = same_output(a, b)
         if not same:
             differ += 1
             sa, sb = cell_scores(a, states), cell_scores(b, states)
@@ -185,7 +228,7 @@ def report(work: Path, job: dict, results: dict, baseline: str) -> int:
         ta, tb = old["per_cell"][cell], new["per_cell"][cell]
         print(f"| {cell} | {ta['cpu_s']:.1f} | {tb['cpu_s']:.1f} | {ta['cpu_s'] / max(tb['cpu_s'], 1e-9):.2f}x | "
               f"{ta['wall_s']:.1f} | {tb['wall_s']:.1f} | {verdict} |")
-    n_folds = len(json.loads((ROOT / "labels" / "splits" / Path(job["dataset"]).name /
+    n_folds = len(json.loads((Path(job["labels_root"]) / "splits" / Path(job["dataset"]).name /
                               f"{job['protocol']}.json").read_text())["folds"])
     print()
     for tag, r in (("baseline", old), ("this tree", new)):

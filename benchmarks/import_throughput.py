@@ -6,7 +6,7 @@ seconds of a 100 Hz ``WrenchStamped``, /tf at 100 Hz (base_link -> tool0) and /t
 (``--kind sqlite3`` or ``ros1`` for the others). Three variants, interleaved in each repeat:
 
   rosbags read   AnyReader over the bag: every message of every topic read and deserialized.
-  import         nistbench.io.bag.import_bags with the map below into a fresh dataset folder: reading,
+  import         nistbench.io.importer.import_bags with the map below into a fresh dataset folder: reading,
                  checks, the TF lookup at the wrench's times, the derived twist, the Recorder writing the run,
                  and the manifest.
   zstd floor     informative: zstandard.compress (level 3, what the mcap writer does to every chunk of a format
@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from bagfactory import BagSpec, write_bag
 
-from nistbench.io.bag import import_bags
+from nistbench.io.importer import import_bags
 from nistbench.io.bagmap import BagMap
 from nistbench.recording import read_run
 

@@ -6,7 +6,7 @@ around the published values (confirm 2, resets 3, no drop trigger, fixed in adva
     python benchmarks/online_sensitivity.py --dataset data/nist-sim-ci --quick --trials 5 \\
         --methods manual,manual-retry,oracle --out /tmp/sens     # minutes: no model to train
 
-Each setting runs the experiment (``nistbench.online.run_online``) into ``OUT/<setting>/`` on the same paired
+Each setting runs the experiment (``nistbench.online.experiment.run_online``) into ``OUT/<setting>/`` on the same paired
 trial seeds; the models do not depend on the machine's settings, so they are trained once (in the first folder)
 and reused. Writes ``OUT/sensitivity.csv`` and ``OUT/sensitivity.md`` (mean success over the tasks, and the
 Wilson 95% interval of the pooled trials).

@@ -332,7 +332,7 @@ def _run_info(path: Path) -> None:
 
 def _refuse_foreign(path: Path) -> None:
     """One line, and the import command, for a ROS bag that is not a nistbench run (``info``, ``doctor``)."""
-    from nistbench.io.bag import foreign_hint
+    from nistbench.io.bagfile import foreign_hint
 
     hint = foreign_hint(path)
     if hint is not None:
@@ -460,8 +460,9 @@ def import_(
 ) -> None:
     """Import ROS bags as runs of a dataset (one run per bag, or the runs its map cuts from it): the topics the map
     names are read, the others copied. `--suggest-map` prints a map to start from."""
-    from nistbench.io.bag import import_bags, suggest_map
     from nistbench.io.bagmap import BagMap, MapError
+    from nistbench.io.importer import import_bags
+    from nistbench.io.suggest import suggest_map
 
     if suggest:
         if len(bags) != 1 or map_path is not None or out_dir is not None:

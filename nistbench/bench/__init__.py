@@ -1,1 +1,3 @@
-"""Benchmark harness: metrics (``metrics``); the protocols and `nistbench eval` build on them."""
+"""The benchmark (``nistbench eval``): its configuration (``config``), the protocols' splits (``splits``), the plan
+of cells (``plan``), one cell (``cells``), the harness (``evaluate``), the tables and plots (``report``,
+``render``), the data-efficiency curve (``efficiency``) and the CI regression (``regression``)."""

@@ -90,9 +90,7 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
     """Check the dataset, labels and splits, and build the frames table every cell reads."""
     from nistbench.dataset import Dataset
     from nistbench.estimation.backbone import load_backbone
-    from nistbench.estimation.embeddings import with_embeddings
-    from nistbench.estimation.fitting import labelled_frames
-    from nistbench.estimation.registry import REGISTRY
+    from nistbench.estimation.inputs import labelled_frames, with_inputs
 
     ds = Dataset.open(config.dataset)
     path = config.splits_path()
@@ -114,9 +112,8 @@ def prepare(config: EvalConfig, *, progress: bool = False, jobs: int = 1, engine
                            or config.protocol == "family")
     backbone = load_backbone(config.backbone)
     _check_pretraining(backbone, config, split["folds"], run_tasks)
-    if any("visual" in getattr(REGISTRY[m], "modalities", ()) for m in config.methods):  # image methods only
-        table = with_embeddings(table, ds, backbone=config.backbone, views=config.views, progress=progress,
-                                jobs=jobs, engine=engine)
+    table = with_inputs(table, ds, methods=config.methods, backbone=config.backbone, views=config.views,
+                        progress=progress, jobs=jobs, engine=engine)
     resolved = {"format": FORMAT, "nistbench": __version__, **asdict(config), "methods": list(config.methods),
                 "dataset_name": ds.name, "splits_file": str(path), "backbone_fingerprint": backbone.fingerprint,
                 "runs": {r: c for r, c in zip(ds.manifest["run_id"], ds.manifest["content_key"])},

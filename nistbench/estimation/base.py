@@ -132,6 +132,8 @@ class Tracker:
 
 class Estimator(BaseEstimator):
     name: ClassVar[str] = ""
+    modalities: ClassVar[tuple[str, ...]] = ()  # what it reads: "motion-force" features, "visual" image embeddings
+    learns_from_views: ClassVar[bool] = False  # it learns from augmented views of the training images (State, Filter)
     PARAMETERS: ClassVar[dict] = {"domain": Text(), "target": Text(), "random_state": SEED}
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0):

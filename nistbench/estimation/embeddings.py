@@ -20,7 +20,7 @@ import pandas as pd
 
 from nistbench import cache
 from nistbench.dataset.manifest import Dataset
-from nistbench.estimation.backbone import Backbone, _torch, load_backbone
+from nistbench.estimation.backbone import DEFAULT_BACKBONE, Backbone, _torch, load_backbone
 from nistbench.estimation.errors import EstimatorError
 from nistbench.estimation.image_embedding import AUGMENT_CROP, AUGMENT_STRENGTH, embed_images, join_embeddings
 from nistbench.progress import track
@@ -76,7 +76,7 @@ def run_embeddings(dataset: Dataset, run_id: str, backbone: Backbone, views: int
     return emb
 
 
-def with_embeddings(frames: pd.DataFrame, dataset: Dataset | str | Path, *, backbone: Backbone | str = "nist-simclr",
+def with_embeddings(frames: pd.DataFrame, dataset: Dataset | str | Path, *, backbone: Backbone | str = DEFAULT_BACKBONE,
                     views: int = 0, progress: bool = False, jobs: int = 1, engine=None) -> pd.DataFrame:
     """The frames table with the image embedding columns of every frame (see the module docstring).
 

@@ -3,9 +3,9 @@
 The dataset's runs are split into training and validation runs (``val_fraction``, stratified by task when
 every task has two runs or more; runs are the unit, frames of one run never straddle the two). The frames
 table joins the label set; image methods get the cached embeddings (and ``views`` augmented views for the
-learned baselines, State and Filter). The validation runs are scored after fitting. These scores are
-optimistic, since the same runs fitted Pred's observation models and chose the baselines' epoch; the
-benchmark (``nistbench eval``) scores on held-out test runs.
+learned baselines, State and Filter): ``nistbench.estimation.inputs.training_frames``. The validation runs are
+scored after fitting. These scores are optimistic, since the same runs fitted Pred's observation models and
+chose the baselines' epoch; the benchmark (``nistbench eval``) scores on held-out test runs.
 """
 
 from __future__ import annotations
@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from nistbench.estimation.backbone import DEFAULT_BACKBONE
 from nistbench.estimation.base import Estimator, EstimatorError
+from nistbench.estimation.inputs import training_frames
 from nistbench.estimation.registry import create
 
 
@@ -27,29 +29,6 @@ class FitResult:
     val_runs: list[str]
     scores: dict  # frame_scores on the validation runs (optimistic: they took part in fitting)
     seconds: float
-
-
-def labelled_frames(dataset, labels: str | Path, *, annotator_root: Path = Path("labels"), progress=False):
-    """The frames table of ``dataset`` with the ``label`` column of a label set (an annotator name under
-    ``annotator_root/<dataset>/``, or a folder); refuses a dataset with unlabelled runs, naming them."""
-    from nistbench.dataset import frames
-    from nistbench.labels import LabelSet
-    from nistbench.labels.labelset import label_folder
-
-    folder = label_folder(labels, dataset.name, annotator_root)
-    labelset = LabelSet(folder)
-    have = set(labelset.run_ids())
-    missing = [r for r in dataset.run_ids if r not in have]
-    if missing:
-        raise EstimatorError(f"{len(missing)} run(s) of {dataset.name} have no labels in {folder}: "
-                             f"{', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
-    table = frames(dataset, labels=labelset.segments(), progress=progress)
-    uncovered = table.loc[table["label"].isna(), "run_id"].astype(str).unique().tolist()
-    if uncovered:  # e.g. labels made for another dataset whose run ids happen to match
-        raise EstimatorError(f"the labels in {folder} leave frames of {len(uncovered)} run(s) unlabelled: "
-                             f"{', '.join(uncovered[:5])}{' ...' if len(uncovered) > 5 else ''} (labels for "
-                             f"another dataset, or runs recorded again?); `nistbench labels check` shows where")
-    return table
 
 
 def split_runs(run_ids: list[str], tasks: list[str], *, val_fraction: float, seed: int) -> tuple[list, list]:
@@ -63,19 +42,16 @@ def split_runs(run_ids: list[str], tasks: list[str], *, val_fraction: float, see
     return sorted(train), sorted(val)
 
 
-def fit_method(dataset, method: str, *, labels: str | Path = "truth", backbone: str = "nist-simclr",
+def fit_method(dataset, method: str, *, labels: str | Path = "truth", backbone: str = DEFAULT_BACKBONE,
                val_fraction: float = 0.25, views: int = 2, seed: int = 0, progress: bool = False,
                annotator_root: Path = Path("labels")) -> FitResult:
     import time
 
-    from nistbench.estimation.embeddings import with_embeddings
     from nistbench.metrics import frame_scores
 
     est = create(method, random_state=seed, **({"backbone": backbone} if method.lower() != "manual" else {}))
-    table = labelled_frames(dataset, labels, annotator_root=annotator_root, progress=progress)
-    if "visual" in getattr(est, "modalities", ()):
-        learned_views = views if not est.name.startswith("Pred") else 0  # Pred's heads train on clean images
-        table = with_embeddings(table, dataset, backbone=backbone, views=learned_views, progress=progress)
+    table = training_frames(dataset, labels, methods=[est], backbone=backbone, views=views,
+                            annotator_root=annotator_root, progress=progress)
     m = dataset.manifest
     train, val = split_runs(m["run_id"].tolist(), m["task"].tolist(), val_fraction=val_fraction, seed=seed)
     t0 = time.perf_counter()

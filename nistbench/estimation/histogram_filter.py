@@ -31,6 +31,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
+from nistbench.estimation.backbone import DEFAULT_BACKBONE
 from nistbench.estimation.base import COUNT, NON_NEGATIVE, POSITIVE, EstimatorError, Number, Text, Tracker
 from nistbench.estimation.bayes_filter import forward_filter
 from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, torch_module
@@ -65,7 +66,7 @@ class HistogramFilter(LearnedBaseline):
     EXPORTED: ClassVar[tuple[str, ...]] = ("encoders_", "log_transition_", "log_prior_")
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
-                 backbone: str = "nist-simclr", n_observations: int = 16, hidden: int = 64,
+                 backbone: str = DEFAULT_BACKBONE, n_observations: int = 16, hidden: int = 64,
                  sequence_length: int = 10, sequences_per_epoch: int | None = None, epochs: int = TRAINING["epochs"],
                  batch_size: int = TRAINING["batch_size"], lr: float = TRAINING["lr"],
                  weight_decay: float = TRAINING["weight_decay"], smoothing: float = 1.0, history: int = HISTORY,

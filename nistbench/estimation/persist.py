@@ -135,7 +135,7 @@ class _Writer:
     def document(self, est: BaseEstimator) -> dict:
         if REGISTRY.get(est.name) is not type(est):
             raise EstimatorError(f"cannot save a {type(est).__name__}: it is not a registered method "
-                                 f"(nistbench.estimation.base.register)")
+                                 f"(nistbench.estimation.registry.register)")
         params, fitted = self._state(est, est.name)
         return {"magic": MAGIC, "format": SAVE_FORMAT, "nistbench": __version__, "method": est.name,
                 "params": params, "fitted": fitted}

@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 from sklearn.metrics import f1_score
 
+from nistbench.estimation.backbone import DEFAULT_BACKBONE
 from nistbench.estimation.base import (
     COUNT,
     NON_NEGATIVE,
@@ -147,7 +148,7 @@ class Pred(Estimator):
         "temperature": Number(0, 1, open_low=True, optional=True), "augment": OneOf((True, False))}
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
-                 backbone: str = "nist-simclr", C: float = 1.0, gmm_components: int = 2, min_samples: int = 20,
+                 backbone: str = DEFAULT_BACKBONE, C: float = 1.0, gmm_components: int = 2, min_samples: int = 20,
                  reg_covar: float = 1e-2, smoothing: float = 1.0, contact_force_n: float = 1.5, window: int = 5,
                  transform: str = "auto", outlier: float | None = None, temperature: float | None = None,
                  augment: bool = True):

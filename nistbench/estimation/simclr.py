@@ -1,14 +1,13 @@
 """SimCLR pretraining of the shipped image backbone (Chen et al. 2020).
 
 The backbone (``nistbench.estimation.backbone.small_resnet``) is trained without labels on wrist-camera images
-of simulated runs whose seeds are disjoint from every benchmark dataset's (``PRETRAIN_DEFINITION``): two
+(the shipped one on simulated runs whose seeds are disjoint from every benchmark dataset's,
+``nistbench.sim.pretraining``): two
 random views of each image (random resized crop, horizontal flip, colour distortion, random grayscale:
 ``nistbench.estimation.augment``) go through the backbone and a projection MLP, and the NT-Xent loss pulls the
 two views of one image together and pushes the other 2N - 2 images of the batch away. The projection head is dropped afterwards.
 
-``nistbench backbone pretrain`` records the pretraining runs (cached) and writes the weights file; with the
-defaults it reproduces ``nistbench/estimation/weights/nist-simclr.pt`` (same seeds; torch's CPU kernels make
-the bytes machine-dependent, not the method).
+``train_backbone`` trains on a dataset's images and writes the weights file.
 """
 
 from __future__ import annotations
@@ -22,11 +21,6 @@ import numpy as np
 from nistbench.estimation.augment import apply_augmentation, draw_augmentation
 from nistbench.estimation.backbone import _torch, save_backbone, small_resnet
 from nistbench.progress import track
-
-# The pretraining runs: the benchmark's settings, other seeds (nist-sim-v1 uses 0..7014; the CI dataset 100000+).
-PRETRAIN_DEFINITION = {"name": "nist-simclr-pretrain", "runs_per_task": 4, "seed": 500_000,
-                       "description": "Unlabelled images for the SimCLR backbone; seeds disjoint from the "
-                                      "benchmark datasets."}
 
 
 @dataclass(frozen=True)
@@ -114,16 +108,13 @@ def pretrain(images: np.ndarray, config: SimCLRConfig = SimCLRConfig(), *, progr
     return net, mean.tolist(), std.tolist(), history
 
 
-def pretrain_backbone(out: str | Path, *, dataset_dir: str | Path, config: SimCLRConfig = SimCLRConfig(),
-                      jobs: int = 1, progress: bool = False, log=None) -> Path:
-    """Record the pretraining runs into ``dataset_dir`` (resumed if there), train, and write the weights."""
-    from nistbench.sim.dataset import DatasetDefinition, record_dataset
-
-    definition = DatasetDefinition.from_dict(PRETRAIN_DEFINITION, label="pretraining definition")
-    record_dataset(dataset_dir, definition, jobs=jobs, progress=progress)
+def train_backbone(out: str | Path, *, dataset_dir: str | Path, config: SimCLRConfig = SimCLRConfig(),
+                   dataset_info: dict | None = None, progress: bool = False, log=None) -> Path:
+    """Train the backbone on every image of the dataset at ``dataset_dir`` and write its weights to ``out``, with
+    ``dataset_info`` (what the dataset is) in their provenance."""
     images = load_images(dataset_dir, px=config.input_px, progress=progress)
     net, mean, std, history = pretrain(images, config, progress=progress, log=log)
-    info = {"method": "SimCLR", "dataset": definition.to_dict(), "images": int(len(images)),
+    info = {"method": "SimCLR", "dataset": dataset_info, "images": int(len(images)),
             "config": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(config).items()},
             "final_loss": history[-1]["loss"] if history else None,
             "train_seconds": round(sum(h["seconds"] for h in history), 1),

@@ -23,6 +23,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
+from nistbench.estimation.backbone import DEFAULT_BACKBONE
 from nistbench.estimation.base import COUNT, NON_NEGATIVE, POSITIVE, Text, Tracker
 from nistbench.estimation.encoders import TRAINING, NumpyMLP, balanced_draw, log_softmax, mlp, torch_module
 from nistbench.estimation.features import HISTORY, MODALITIES
@@ -42,7 +43,7 @@ class State(LearnedBaseline):
     EXPORTED: ClassVar[tuple[str, ...]] = ("encoders_", "head_")
 
     def __init__(self, *, domain: str = "insertion", target: str = "label", random_state: int | None = 0,
-                 backbone: str = "nist-simclr", encoder_dim: int = 32, hidden: int = 64,
+                 backbone: str = DEFAULT_BACKBONE, encoder_dim: int = 32, hidden: int = 64,
                  epochs: int = TRAINING["epochs"], batch_size: int = TRAINING["batch_size"], lr: float = TRAINING["lr"],
                  weight_decay: float = TRAINING["weight_decay"], history: int = HISTORY,
                  contact_force_n: float = 1.5, window: int = 5):

@@ -92,6 +92,7 @@ class LearnedBaseline(Estimator):
     the hooks below."""
 
     EXPORTED: ClassVar[tuple[str, ...]] = ()  # the fitted attributes ``_export`` writes (the kept epoch's)
+    learns_from_views = True  # each training image's augmented views are drawn in training (``fit``)
 
     # --- the hooks --------------------------------------------------------------------------------------------
 

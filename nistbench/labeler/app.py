@@ -168,12 +168,9 @@ class Labeler:
             if "truth_state" not in table or table["truth_state"].isna().any():
                 raise LabelError("--prelabel truth needs runs with ground truth (simulated ones)")
             return Prelabel(table["truth_state"].to_numpy(object), None)
-        frames = table
-        if "visual" in getattr(self.model, "modalities", ()):
-            from nistbench.estimation.embeddings import with_embeddings
+        from nistbench.estimation.inputs import model_frames
 
-            frames = with_embeddings(table, self.dataset, backbone=self.model.backbone)
-        beliefs = self.model.predict_proba(frames)
+        beliefs = self.model.predict_proba(model_frames(self.model, table, self.dataset))
         names = np.array(self.model._domain().state_names, dtype=object)
         return Prelabel(names[np.argmax(beliefs, axis=1)], beliefs)
 

@@ -76,6 +76,7 @@ def by_model(dataset, model_path: str | Path, run_ids: Sequence[str] | None = No
     """The queue by the uncertainty of the estimator saved at ``model_path`` (module docstring)."""
     from nistbench.dataset.frames import run_frames
     from nistbench.estimation.base import Estimator
+    from nistbench.estimation.inputs import model_frames
 
     model = Estimator.load(model_path)
     names = np.array(model._domain().state_names, dtype=object)
@@ -84,11 +85,7 @@ def by_model(dataset, model_path: str | Path, run_ids: Sequence[str] | None = No
         table = run_frames(dataset.read(run_id))
         if table.empty:
             continue
-        if "visual" in getattr(model, "modalities", ()):
-            from nistbench.estimation.embeddings import with_embeddings
-
-            table = with_embeddings(table, dataset, backbone=model.backbone)
-        beliefs = np.asarray(model.predict_proba(table), dtype=float)
+        beliefs = np.asarray(model.predict_proba(model_frames(model, table, dataset)), dtype=float)
         u = uncertainty(beliefs)
         flagged = np.flatnonzero(beliefs.max(axis=1) < UNCERTAIN)
         best = beliefs.argmax(axis=1)

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from nistbench.errors import NistbenchError
+from nistbench.estimation.backbone import DEFAULT_BACKBONE
 from nistbench.estimation.registry import resolve_method
 from nistbench.online.trial import MANUAL_RETRY, ORACLE, UNTRAINED
 from nistbench.tasks import task as get_task
@@ -26,7 +27,7 @@ class OnlineConfig:
     methods: tuple[str, ...] = PAPER_METHODS
     labels: str = "truth"
     labels_root: str = "labels"
-    backbone: str = "nist-simclr"
+    backbone: str = DEFAULT_BACKBONE
     views: int = 2  # augmented image views for the learned baselines' training
     seed: int = TRIAL_SEED
     time_limit_s: float = 60.0

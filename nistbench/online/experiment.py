@@ -113,16 +113,16 @@ TABLES = cache.Memo(1)  # the training table of the models a worker trains one a
 
 
 def _training_table(config: OnlineConfig, ds) -> pd.DataFrame:
-    """The labelled frames table with image embeddings (cached on disk by the dataset; per process here)."""
-    from nistbench.estimation.embeddings import with_embeddings
-    from nistbench.estimation.fitting import labelled_frames
+    """The labelled frames table with the image embeddings the experiment's learned methods read (cached on disk
+    by the dataset; per process here)."""
+    from nistbench.estimation.inputs import training_frames
 
     def build() -> pd.DataFrame:
-        table = labelled_frames(ds, config.labels, annotator_root=Path(config.labels_root))
-        return with_embeddings(table, ds, backbone=config.backbone, views=config.views)
+        return training_frames(ds, config.labels, methods=config.learned, backbone=config.backbone,
+                               views=config.views, annotator_root=Path(config.labels_root))
 
     key = cache.key(config.dataset, config.labels, config.labels_root, config.backbone, config.views,
-                    list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
+                    list(config.learned), list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
     return TABLES(key, build)
 
 
@@ -130,16 +130,17 @@ def _trials_table(config: OnlineConfig) -> pd.DataFrame:
     """The recorded trials of ``config.train_trials`` as training frames: the frames table, ``label`` the ground
     truth at each frame, the task of each run, image embeddings as the dataset's."""
     from nistbench.dataset import Dataset, frames
-    from nistbench.estimation.embeddings import with_embeddings
+    from nistbench.estimation.inputs import with_inputs
 
     ds = Dataset.open(Path(config.train_trials))
 
     def build() -> pd.DataFrame:
         table = frames(ds)
         table["label"] = table["truth_state"]
-        return with_embeddings(table, ds, backbone=config.backbone, views=config.views)
+        return with_inputs(table, ds, methods=config.learned, backbone=config.backbone, views=config.views)
 
-    key = cache.key(config.backbone, config.views, list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
+    key = cache.key(config.backbone, config.views, list(config.learned),
+                    list(zip(ds.manifest["run_id"], ds.manifest["content_key"])))
     return TRIAL_TABLES(key, build)
 
 

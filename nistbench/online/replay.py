@@ -92,14 +92,14 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
     from nistbench.dataset.frames import frames as frames_table
     from nistbench.dataset.frames import run_frames
     from nistbench.estimation.base import Estimator
-    from nistbench.estimation.embeddings import with_embeddings
+    from nistbench.estimation.inputs import model_frames
     from nistbench.online.trial import ORACLE
 
     out = Path(out)
     try:
         config = json.loads((out / "config.json").read_text())
         trials = pd.read_csv(out / "trials.csv")
-        confirm, backbone = int(config["confirm_frames"]), config["backbone"]
+        confirm = int(config["confirm_frames"])
     except (OSError, ValueError, KeyError) as exc:
         raise ReplayError(f"{out} is not a finished online results folder ({exc}); run nistbench online "
                           f"first") from None
@@ -120,7 +120,8 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
     if "model_seed" not in trials.columns:  # a folder before model seeds: one each
         trials = trials.assign(model_seed=0)
     rows, confusions = [], []
-    frames_of: dict[str, pd.DataFrame] = {}
+    frames_of: dict[str, pd.DataFrame] = {}  # an Oracle trial's frames
+    model_reads: dict[tuple, pd.DataFrame] = {}  # (trial, backbone read) -> its frames as a model reads them
     own_frames: dict[str, list[pd.DataFrame]] = {}
     for task, method, model_seed, path in track(models, "replaying trials", total=len(models), enabled=progress):
         model = Estimator.load(path)
@@ -134,8 +135,11 @@ def replay(out: str | Path, *, progress: bool = False) -> tuple[pd.DataFrame, pd
                 run = ds.read(run_id)
                 if source == "replay":
                     if run_id not in frames_of:
-                        frames_of[run_id] = with_embeddings(run_frames(run), ds, backbone=backbone)
-                    table = frames_of[run_id]
+                        frames_of[run_id] = run_frames(run)
+                    reads = (run_id, model.backbone if "visual" in model.modalities else None)
+                    if reads not in model_reads:
+                        model_reads[reads] = model_frames(model, frames_of[run_id], ds)
+                    table = model_reads[reads]
                     t, e = table["truth_state"].to_numpy(), model.predict(table)
                 else:
                     frames = run_frames(run)
