@@ -44,7 +44,7 @@ def lock_path(folder: str | Path) -> Path:
 
 def _command() -> str:
     argv = list(sys.argv)
-    if argv and os.path.basename(argv[0]) in ("nistbench", "__main__.py", "cli.py"):
+    if argv and os.path.basename(argv[0]) in ("nistbench", "__main__.py"):
         argv[0] = "nistbench"
     return " ".join(argv) or "python"
 

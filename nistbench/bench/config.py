@@ -1,5 +1,6 @@
 """The configuration of one benchmark (``nistbench eval``): the dataset, protocol, methods, labels, splits, backbone,
-views, seeds and the methods' parameters. Unknown methods and protocols are refused when it is made."""
+views, seeds and the methods' parameters. Unknown methods and protocols are refused when it is made. Also where a
+command's results go: a folder it is given, or the published reference (:func:`check_publish`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 from nistbench.bench import splits as sp
 from nistbench.errors import EvalError, NistbenchError
-from nistbench.estimation.backbone import BENCHMARK_BACKBONE
+from nistbench.estimation.defaults import BENCHMARK_BACKBONE
 from nistbench.estimation.registry import BENCHMARK_METHODS, resolve_method
 
 
@@ -51,3 +52,10 @@ class EvalConfig:
     def splits_path(self) -> Path:
         return Path(self.splits) if self.splits else Path(self.labels_root) / "splits" / self.dataset_name / \
             f"{self.protocol}.json"
+
+
+def check_publish(out: str | Path | None, publish: bool, *, flag: str = "--out") -> None:
+    """Refuse a results folder given (by ``flag``) together with ``publish``: the published reference has its
+    own place, ``benchmarks/results/<dataset>`` (``bench.evaluate.results_root``)."""
+    if out is not None and publish:
+        raise EvalError(f"give {flag} or --publish, not both (--publish writes benchmarks/results/<dataset>)")

@@ -20,7 +20,8 @@ import pandas as pd
 
 from nistbench import cache
 from nistbench.dataset.manifest import Dataset
-from nistbench.estimation.backbone import DEFAULT_BACKBONE, Backbone, _torch, load_backbone
+from nistbench.estimation.defaults import DEFAULT_BACKBONE
+from nistbench.estimation.backbone import Backbone, _torch, load_backbone
 from nistbench.estimation.errors import EstimatorError
 from nistbench.estimation.image_embedding import AUGMENT_CROP, AUGMENT_STRENGTH, embed_images, join_embeddings
 from nistbench.progress import track

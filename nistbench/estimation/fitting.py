@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nistbench.estimation.backbone import DEFAULT_BACKBONE
+from nistbench.estimation.defaults import DEFAULT_BACKBONE
 from nistbench.estimation.base import Estimator, EstimatorError
 from nistbench.estimation.inputs import training_frames
 from nistbench.estimation.registry import create

@@ -31,7 +31,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
-from nistbench.estimation.backbone import DEFAULT_BACKBONE
+from nistbench.estimation.defaults import DEFAULT_BACKBONE
 from nistbench.estimation.base import COUNT, NON_NEGATIVE, POSITIVE, EstimatorError, Number, Text, Tracker
 from nistbench.estimation.bayes_filter import forward_filter
 from nistbench.estimation.encoders import TRAINING, NumpyMLP, log_softmax, torch_module

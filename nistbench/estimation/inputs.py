@@ -20,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from nistbench.dataset import Dataset, frames
-from nistbench.estimation.backbone import DEFAULT_BACKBONE
+from nistbench.estimation.defaults import DEFAULT_BACKBONE
 from nistbench.estimation.base import Estimator
 from nistbench.estimation.embeddings import with_embeddings
 from nistbench.estimation.errors import EstimatorError

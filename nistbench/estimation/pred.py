@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 from sklearn.metrics import f1_score
 
-from nistbench.estimation.backbone import DEFAULT_BACKBONE
+from nistbench.estimation.defaults import DEFAULT_BACKBONE
 from nistbench.estimation.base import (
     COUNT,
     NON_NEGATIVE,

@@ -27,6 +27,7 @@ METHOD_MODULES = ("nistbench.estimation.manual", "nistbench.estimation.pred",  #
 PAPER_METHODS = ("Pred", "State", "Filter", "Manual", "Pred-Image", "Pred-MF", "State-Image", "State-MF")
 # the paper's eight and the learned baselines on Pred's handcrafted motion/force features (what the features buy)
 BENCHMARK_METHODS = (*PAPER_METHODS, "State-HF", "Filter-HF")
+DEFAULT_METHOD = "Pred"  # the method `nistbench fit` fits unless asked: the paper's own
 
 
 def methods() -> list[str]:

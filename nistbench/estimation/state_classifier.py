@@ -23,7 +23,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
-from nistbench.estimation.backbone import DEFAULT_BACKBONE
+from nistbench.estimation.defaults import DEFAULT_BACKBONE
 from nistbench.estimation.base import COUNT, NON_NEGATIVE, POSITIVE, Text, Tracker
 from nistbench.estimation.encoders import TRAINING, NumpyMLP, balanced_draw, log_softmax, mlp, torch_module
 from nistbench.estimation.features import HISTORY, MODALITIES
