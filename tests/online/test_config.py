@@ -1,12 +1,15 @@
 """The closed loop's configuration as the library settles it from ``nistbench online``'s options: the test
-scale's defaults, the results folder, the replay's need of the Oracle; and its light import."""
+scale's defaults, the results folder, the replay's need of the Oracle, a real run and re-render as
+``nistbench online`` and ``nistbench report`` start them; and its light import."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from nistbench.errors import EvalError
@@ -63,7 +66,6 @@ def test_run_refuses_before_anything_runs(tmp_path, monkeypatch):
     from nistbench.online import launch
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr("nistbench.online.experiment.run_online", lambda *a, **k: pytest.fail("it ran"))
     with pytest.raises(EvalError, match="give --out or --publish, not both"):
         launch.run("d", out=tmp_path / "o", publish=True)
     with pytest.raises(OnlineError, match="add oracle to --methods"):
@@ -73,33 +75,57 @@ def test_run_refuses_before_anything_runs(tmp_path, monkeypatch):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_run_runs_then_replays_in_the_settled_folder(tmp_path, monkeypatch):
-    from nistbench.online import launch
-
-    monkeypatch.chdir(tmp_path)
-    seen = {}
-    monkeypatch.setattr("nistbench.online.experiment.run_online",
-                        lambda config, path, **k: seen.update(config=config, path=path, **k) or "result")
-    monkeypatch.setattr("nistbench.online.replay.replay", lambda path, **k: ("scores", "confusions"))
-    r = launch.run("data/ds", quick=True, replay=True, methods=("pred", "oracle"), jobs=2)
-    assert r.path == seen["path"] == Path("results/ds/online-quick") and r.config is seen["config"]
-    assert (r.result, r.scores, seen["jobs"], seen["engine"].kind) == ("result", "scores", 2, "local")
-    r = launch.run("data/ds", out=tmp_path / "o")
-    assert r.path == tmp_path / "o" and r.scores is None
-
-
-def test_rerender_tells_a_closed_loop_from_a_benchmark(tmp_path, monkeypatch):
+    """One real trial each of Manual and the Oracle (neither trains) on a one-run simulated dataset: into ``--out``,
+    then into the settled folder with ``replay``, where the real replay runs and refuses, as there is no learned
+    model to score (a learned model to replay costs a real training: tests/online/test_replay.py)."""
     from nistbench.online import launch
     from nistbench.online.plan import FORMAT
+    from nistbench.online.replay import ReplayError
+    from nistbench.sim.dataset import DatasetDefinition, quick, record_dataset
 
-    done = []
-    monkeypatch.setattr("nistbench.online.report.rerender", lambda folder: done.append(("online", folder)))
-    monkeypatch.setattr("nistbench.bench.report.rerender", lambda folder: done.append(("eval", folder)))
-    (tmp_path / "o").mkdir()
-    (tmp_path / "o" / "config.json").write_text(f'{{"format": "{FORMAT}"}}')
-    assert launch.rerender(tmp_path / "o") == "online"
-    assert launch.rerender(tmp_path / "nothing") == "eval"  # the benchmark's re-render names what is wrong
-    assert done == [("online", tmp_path / "o"), ("eval", tmp_path / "nothing")]
+    record_dataset(tmp_path / "ds", quick(DatasetDefinition()).replace(tasks=("usb",)))
+    monkeypatch.chdir(tmp_path)
+    options = dict(quick=True, methods=("manual", "oracle"), tasks=("usb",), trials=1, time_limit_s=10.0)
+    r = launch.run(tmp_path / "ds", out=tmp_path / "o", **options)
+    assert (r.path, r.scores, r.config.methods, r.config.trials) == (tmp_path / "o", None, ("Manual", "Oracle"), 1)
+    assert r.result.ran == 2 and sorted(r.result.trials["method"]) == ["Manual", "Oracle"]
+    stored = json.loads((tmp_path / "o" / "config.json").read_text())
+    assert (stored["format"], stored["methods"], stored["quick"]) == (FORMAT, ["Manual", "Oracle"], True)
+    assert (tmp_path / "o" / "trials.csv").is_file() and not (tmp_path / "results").exists()
+    with pytest.raises(ReplayError, match=r"^results/ds/online-quick has no trained models"):
+        launch.run(tmp_path / "ds", replay=True, **options)
+    assert len(pd.read_csv(tmp_path / "results" / "ds" / "online-quick" / "trials.csv")) == 2  # the run came first
+
+
+PUBLISHED = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "nist-sim-v2"
+
+
+def test_rerender_tells_a_closed_loop_from_a_benchmark(tmp_path):
+    """Copies of what two published folders keep (a closed loop's configuration and trials, a benchmark's
+    configuration, splits and cells), re-rendered: each by its own report, to the published tables."""
+    import shutil
+
+    from nistbench.online import launch
+
+    online = tmp_path / "online"
+    online.mkdir()
+    for name in ("config.json", "trials.csv", "decisions.csv", "models.json"):
+        shutil.copy2(PUBLISHED / "online-oracle-drop-trigger" / name, online / name)
+    assert launch.rerender(online) == "online"
+    for name in ("summary.md", "summary.csv", "failures.csv", "paired.csv"):
+        assert (online / name).read_bytes() == (PUBLISHED / "online-oracle-drop-trigger" / name).read_bytes(), name
+    kfold = tmp_path / "v2" / "kfold"  # the protocol's name: the eval report puts summary.png beside it
+    shutil.copytree(PUBLISHED / "kfold" / "cells", kfold / "cells")
+    for name in ("config.json", "splits.json"):
+        shutil.copy2(PUBLISHED / "kfold" / name, kfold / name)
+    assert launch.rerender(kfold) == "eval"
+    for name in ("summary.md", "summary.csv", "results.csv", "per_state_f1.csv"):
+        assert (kfold / name).read_bytes() == (PUBLISHED / "kfold" / name).read_bytes(), name
+    assert (tmp_path / "v2" / "summary.png").is_file()
+    with pytest.raises(EvalError, match="no config.json"):  # neither: the benchmark's re-render names what is wrong
+        launch.rerender(tmp_path / "nothing")
 
 
 def test_the_configuration_imports_light():
