@@ -1,5 +1,5 @@
 """``nistbench splits``, ``fit``, ``eval`` and ``efficiency``: a dataset's split files, one method fitted and saved
-(``nistbench.estimation.models``), the benchmark and its data-efficiency curves (``nistbench.bench.launch``)."""
+(``nistbench.estimation.fitting``), the benchmark and its data-efficiency curves (``nistbench.bench.launch``)."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ def fit(
     root: Annotated[Path, ROOT] = Path("labels"),
 ) -> None:
     """Fit one method on a labelled dataset (runs split into training and validation) and save it."""
-    from nistbench.estimation.models import fit_to_file
+    from nistbench.estimation.fitting import fit_to_file
 
     saved = fit_to_file(dataset, method, out=out_path, labels=labels, backbone=backbone, val_fraction=val_fraction,
                         seed=seed, labels_root=root, progress=True)

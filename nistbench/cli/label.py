@@ -1,6 +1,6 @@
 """``nistbench label`` and the ``nistbench labels`` group: labeling runs (``nistbench.labeler``), and label sets
 written from ground truth or a simulated annotator, checked, compared and reviewed (``nistbench.labels``). A label
-set is named as ``nistbench.labels.named`` reads it: an annotator of the dataset, or a folder."""
+set is named as ``nistbench.labels.labelset.named_labelset`` reads it: an annotator of the dataset, or a folder."""
 
 from __future__ import annotations
 
@@ -67,7 +67,7 @@ def labels_from_truth(
     """Write the label set of a simulated dataset from its ground truth."""
     from nistbench.dataset import Dataset
     from nistbench.labels import from_truth
-    from nistbench.labels.named import named_labelset
+    from nistbench.labels.labelset import named_labelset
 
     ds = Dataset.open(dataset)
     labelset = named_labelset(annotator, dataset, root)
@@ -94,7 +94,7 @@ def labels_simulate(
     little off and a few states taken for their neighbours (docs/labeling.md, "A simulated annotator")."""
     from nistbench.dataset import Dataset
     from nistbench.labels.annotator import AnnotatorModel, simulate
-    from nistbench.labels.named import named_labelset
+    from nistbench.labels.labelset import named_labelset
 
     model = AnnotatorModel(noise_scale=noise_scale)
     ds = Dataset.open(dataset)
@@ -115,8 +115,7 @@ def labels_check(
     """Every run labelled, no gaps or overlaps, known states, transitions the domain allows; exit 2 if not."""
     from nistbench.dataset import Dataset
     from nistbench.domain import load_domain
-    from nistbench.labels.labelset import check
-    from nistbench.labels.named import named_labelset
+    from nistbench.labels.labelset import check, named_labelset
 
     ds = Dataset.open(dataset)
     labelset = named_labelset(annotator, dataset, root)
@@ -149,8 +148,7 @@ def labels_agree(
     from nistbench.dataset import Dataset
     from nistbench.domain import load_domain
     from nistbench.labels.agreement import agreement
-    from nistbench.labels.labelset import LabelProblems
-    from nistbench.labels.named import named_labelset
+    from nistbench.labels.labelset import LabelProblems, named_labelset
 
     ds = Dataset.open(dataset)
     try:

@@ -1,4 +1,5 @@
-"""Fit one method on a labelled dataset and save it: what ``nistbench fit`` runs (pre-labels, closed loop).
+"""Fit one method on a labelled dataset and save it: what ``nistbench fit`` runs (:func:`fit_to_file`, by default
+to ``models/<dataset>/<Method>.nbm``), and the fitting the pre-labels and the closed loop use (:func:`fit_method`).
 
 The dataset's runs are split into training and validation runs (``val_fraction``, stratified by task when
 every task has two runs or more; runs are the unit, frames of one run never straddle the two). The frames
@@ -16,10 +17,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nistbench.estimation.defaults import DEFAULT_BACKBONE
 from nistbench.estimation.base import Estimator, EstimatorError
+from nistbench.estimation.defaults import DEFAULT_BACKBONE
 from nistbench.estimation.inputs import training_frames
-from nistbench.estimation.registry import create
+from nistbench.estimation.persist import MODEL_SUFFIX
+from nistbench.estimation.registry import DEFAULT_METHOD, create
 
 
 @dataclass
@@ -63,3 +65,34 @@ def fit_method(dataset, method: str, *, labels: str | Path = "truth", backbone: 
         y_pred.append(est.predict(run))
     scores = frame_scores(np.concatenate(y_true), np.concatenate(y_pred))
     return FitResult(est, train, val, scores, seconds)
+
+
+MODELS = Path("models")  # saved estimators, relative to the working directory
+
+
+@dataclass(frozen=True)
+class Saved:
+    method: str  # the method's registered name
+    result: FitResult  # the estimator, its runs, validation scores, seconds
+    path: Path  # where it was saved
+
+
+def default_path(dataset_name: str, method: str) -> Path:
+    """``models/<dataset>/<method>.nbm``."""
+    return MODELS / dataset_name / f"{method}{MODEL_SUFFIX}"
+
+
+def fit_to_file(dataset: str | Path, method: str = DEFAULT_METHOD, *, out: str | Path | None = None,
+                labels: str = "truth", backbone: str = DEFAULT_BACKBONE, val_fraction: float = 0.25, seed: int = 0,
+                labels_root: str | Path = "labels", progress: bool = False) -> Saved:
+    """Fit ``method`` (any spelling of its case) on the dataset folder ``dataset`` labelled by ``labels`` (runs
+    split into training and validation) and save it to ``out`` (default :func:`default_path`)."""
+    from nistbench.dataset import Dataset
+    from nistbench.estimation.registry import resolve_method
+
+    ds = Dataset.open(dataset)
+    name = resolve_method(method)
+    r = fit_method(ds, name, labels=labels, backbone=backbone, val_fraction=val_fraction, seed=seed,
+                   progress=progress, annotator_root=Path(labels_root))
+    path = r.estimator.save(Path(out) if out is not None else default_path(ds.name, name))
+    return Saved(name, r, path)

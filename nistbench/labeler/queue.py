@@ -38,7 +38,7 @@ def review_queue(dataset: str | Path, *, model: str | Path | None = None, annota
     first ``top`` only. ``annotator`` is the set the review writes, which may not be one of them."""
     from nistbench.dataset import Dataset
     from nistbench.labeler import review as rv
-    from nistbench.labels.named import named_labelset
+    from nistbench.labels.labelset import named_labelset
 
     if (model is None) == (annotators is None):
         raise ReviewOptionError("give one of --model (a saved estimator) or --annotators (label sets a,b)")

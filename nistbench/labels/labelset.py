@@ -19,6 +19,7 @@ CRLF line ends are accepted); every way a file can be bad is a :class:`LabelErro
 
 from __future__ import annotations
 
+import os
 import reprlib
 import stat
 from dataclasses import dataclass
@@ -271,6 +272,20 @@ def label_folder(labels: str | Path, dataset_name: str, root: str | Path = "labe
     under ``root`` (``root/<dataset>/<annotator>/``)."""
     folder = Path(labels)
     return folder if folder.is_dir() else Path(root) / dataset_name / str(labels)
+
+
+def is_path(annotator: str) -> bool:
+    """Whether ``annotator`` names a folder rather than an annotator (it holds a path separator)."""
+    return os.sep in annotator or "/" in annotator
+
+
+def named_labelset(annotator: str, dataset: str | Path, root: str | Path = "labels") -> LabelSet:
+    """The label set ``annotator`` of the dataset folder ``dataset``: the folder itself if ``annotator`` is a
+    path (:func:`is_path`), else ``root/<dataset's folder name>/<annotator>/``. The labeling commands' rule: the
+    folder need not exist yet (``labels from-truth`` creates it); ``fit`` and ``eval`` read :func:`label_folder`'s."""
+    if is_path(annotator):
+        return LabelSet(Path(annotator))
+    return LabelSet(Path(root) / Path(dataset).resolve().name / annotator)
 
 
 def from_truth(dataset, folder: str | Path, *, overwrite: bool = False, progress: bool = False) -> list[Path]:

@@ -38,20 +38,23 @@ def test_the_help_shows_the_librarys_defaults():
     assert f"[default: {DEFAULT_BACKBONE}]" in shown("backbone", "info")
 
 
-def test_a_run_without_the_option_gets_the_librarys_default(monkeypatch, tmp_path):
+def test_a_run_without_the_option_gets_the_librarys_default(tmp_path, monkeypatch):
+    """``nistbench fit`` with neither --method nor --backbone fits the library's default method on its default
+    backbone (a real fit of a scripted dataset, read back from the file it saved)."""
+    from nistbench.dataset import Dataset
+    from nistbench.estimation.base import Estimator
     from nistbench.estimation.defaults import DEFAULT_BACKBONE
     from nistbench.estimation.registry import DEFAULT_METHOD
+    from nistbench.labels import from_truth
+    from nistbench.sim.scripted import record_dataset
 
-    seen = {}
-
-    def fit_to_file(dataset, method, **kwargs):
-        seen.update(method=method, **kwargs)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr("nistbench.estimation.models.fit_to_file", fit_to_file)
-    result = runner.invoke(app, ["fit", str(tmp_path)])
-    assert result.exit_code == 130, result.output
-    assert (seen["method"], seen["backbone"]) == (DEFAULT_METHOD, DEFAULT_BACKBONE)
+    monkeypatch.chdir(tmp_path)
+    record_dataset(tmp_path / "d", runs=4)
+    from_truth(Dataset.open(tmp_path / "d"), tmp_path / "labels" / "d" / "truth")
+    result = runner.invoke(app, ["fit", "d", "--val-fraction", "0.5"])
+    assert result.exit_code == 0, result.output
+    est = Estimator.load(tmp_path / "models" / "d" / f"{DEFAULT_METHOD}.nbm")
+    assert (est.name, est.backbone) == (DEFAULT_METHOD, DEFAULT_BACKBONE)
 
 
 def test_start_up_imports_no_library_module_and_no_numpy():

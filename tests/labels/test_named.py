@@ -1,11 +1,12 @@
-"""A label set as the commands name it (``nistbench.labels.named``): an annotator of the dataset, or a folder."""
+"""A label set as the commands name it (``nistbench.labels.labelset.named_labelset``): an annotator of the
+dataset, or a folder."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from nistbench.labels.named import is_path, named_labelset
+from nistbench.labels.labelset import is_path, named_labelset
 
 
 def test_a_name_is_an_annotator_of_the_dataset_under_the_root(tmp_path):
