@@ -127,14 +127,15 @@ def test_site_builds_strictly(tmp_path):
     assert "Crash safety" in schema and "nistbench_msgs/msg/Belief" in schema and 'href="#message-definitions"' in schema
     # the API pages are generated from the docstrings
     api = {name: (site / "api" / name / "index.html").read_text()
-           for name in ("recording", "dataset", "estimation-base", "estimation-filter", "bench-evaluate",
-                        "online-experiment", "store", "executors")}
+           for name in ("recording", "dataset", "estimation-base", "estimation-bayes-filter", "bench-evaluate",
+                        "online-experiment", "cache", "executors")}
     assert "Writes a run to" in api["recording"] and "read_run" in api["recording"] and "RunInfo" in api["recording"]
     assert "The frames table of every run" in api["dataset"] and "Dataset" in api["dataset"]
     assert "predict_proba" in api["estimation-base"] and "register" in api["estimation-base"]
-    assert "forward_filter" in api["estimation-filter"] and "OnlineFilter" in api["estimation-filter"]
+    assert "forward_filter" in api["estimation-bayes-filter"] and "OnlineFilter" in api["estimation-bayes-filter"]
     assert "EvalConfig" in api["bench-evaluate"] and "OnlineConfig" in api["online-experiment"]
-    assert "code_digest" in api["store"] and "run_tasks" in api["executors"]
+    assert "code_digest" in api["cache"] and "run_tasks" in api["executors"]
+    assert "training_frames" in api["estimation-base"] and "resolve_method" in api["estimation-base"]
 
 
 def test_marked_blocks_are_read_in_order():
