@@ -1,6 +1,6 @@
 """``nistbench label --web``: label in one browser window, the Rerun web viewer beside the label panel.
 
-The page (``nistbench/labels/static/``) holds the Rerun web viewer and a panel: the state buttons with their
+The page (``nistbench/labeler/static/``) holds the Rerun web viewer and a panel: the state buttons with their
 keys, the segments with editable boundaries, the runs (which are labelled) and the labeler's messages. Every
 key of the terminal mode works in the page. The page sends each key to this server, which hands it to the
 terminal mode's :class:`~nistbench.labeler.app.Labeler`: the same session, the same label files, atomic
