@@ -280,3 +280,16 @@ def tool_in_world(tf: list, t_ns: int, tf_static: list | None = None):
         p_wb = (w.translation.x, w.translation.y, w.translation.z)
         q_wb = (w.rotation.x, w.rotation.y, w.rotation.z, w.rotation.w)
     return np.asarray(p_wb) + qrot(q_wb, p_bt), qmul(q_wb, q_bt)
+
+
+# the map of every stream of the factory's bags (BagSpec's topics), without runs or outcome
+MAP = {
+    "task": "round-12mm",
+    "wrench": "/ft_sensor/wrench",
+    "pose": {"tf": {"parent": "world", "child": "tool0"}},
+    "twist": "derive",
+    "image": "/camera/image/compressed",
+    "camera_info": "/camera/camera_info",
+    "joint_states": "/joint_states",
+    "primitive": "/controller/phase",
+}

@@ -19,7 +19,7 @@ from nistbench.io.images import jpeg_of
 from nistbench.io.messages import stamp_ns, time_of
 from nistbench.io.reading import read_bag
 from nistbench.io.runs import cut_run, read_runs, run_spans
-from tests.io.bagfactory import T0_NS, BagSpec, rosbags_messages, write_bag
+from tests.io.bagfactory import MAP, T0_NS, BagSpec, rosbags_messages, write_bag
 
 KINDS = ("mcap", "sqlite3", "ros1")
 KIND_OF = {"mcap": "rosbag2-mcap", "sqlite3": "rosbag2-sqlite3", "ros1": "ros1"}
@@ -31,16 +31,6 @@ TOPICS = {
     "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
     "/joint_states": "sensor_msgs/msg/JointState",
     "/controller/phase": "std_msgs/msg/String",
-}
-MAP = {
-    "task": "round-12mm",
-    "wrench": "/ft_sensor/wrench",
-    "pose": {"tf": {"parent": "world", "child": "tool0"}},
-    "twist": "derive",
-    "image": "/camera/image/compressed",
-    "camera_info": "/camera/camera_info",
-    "joint_states": "/joint_states",
-    "primitive": "/controller/phase",
 }
 
 

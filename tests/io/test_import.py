@@ -38,20 +38,11 @@ from tests.io.bagfactory import (
     tool_in_world,
     write_bag,
 )
+from tests.io.bagfactory import MAP as STREAMS
 
 runner = CliRunner()
 KINDS = ("mcap", "sqlite3", "ros1")
-MAP = {
-    "task": "round-12mm",
-    "outcome": {"b-mcap": "success", "b-sqlite3": "failure"},
-    "wrench": "/ft_sensor/wrench",
-    "pose": {"tf": {"parent": "world", "child": "tool0"}},
-    "twist": "derive",
-    "image": "/camera/image/compressed",
-    "camera_info": "/camera/camera_info",
-    "joint_states": "/joint_states",
-    "primitive": "/controller/phase",
-}
+MAP = {**STREAMS, "outcome": {"b-mcap": "success", "b-sqlite3": "failure"}}
 
 
 def _bag_name(kind: str, stem: str = "b") -> str:
